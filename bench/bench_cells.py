@@ -40,11 +40,11 @@ def main() -> None:
                 with Bus(cfgs[cell], "bench", wait=30) as bus:
                     wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
                     run_random_plans(bus, random.Random(cell), f"{cell}-p", plans_per_cell, 600)
-            except Exception as exc:
+            except (Exception, SystemExit) as exc:  # wait_alive exits with SystemExit
                 failures.append((cell, repr(exc)))
 
         t0 = time.monotonic()
-        threads = [threading.Thread(target=run_cell, args=(c,)) for c in cells]
+        threads = [threading.Thread(target=run_cell, args=(c,), daemon=True) for c in cells]  # a SIGTERM ends the bench
         for t in threads:
             t.start()
         for t in threads:

@@ -1,12 +1,19 @@
 package main
 
-// A MongoDB wire-protocol proxy that runs write commands one at a time.
+// A MongoDB wire-protocol proxy that runs write commands on one collection one
+// at a time.
 //
 // FerretDB 1.24 applies update/findAndModify as "read the document, change it
 // in Go, write it back" with no lock in between, so two clients updating the
 // same document concurrently lose updates, and two upserts of one new key can
-// both insert. Holding one process-wide lock from a write request until its
-// reply restores MongoDB's single-document atomicity. Reads are not locked.
+// both insert. Holding a per-collection lock from a write request until its
+// reply restores MongoDB's single-document atomicity. Data writes (insert,
+// update, delete, findAndModify) lock their collection only, because FerretDB
+// scans a collection for every filtered update: a slow replace in one
+// collection (tens of ms) must not hold up a result insert into another.
+// Everything else that writes (creating collections and indexes, drops) runs
+// alone: run beside data writes, FerretDB's SQLite backend stalls them for its
+// whole busy timeout (10 s). Reads are not locked.
 
 import (
 	"bufio"
@@ -33,12 +40,15 @@ const (
 	maxWireMessage = 48_000_000 + headerLen
 )
 
-// writeCommands are serialised; lower-case OP_MSG command names.
-var writeCommands = map[string]bool{
-	"insert": true, "update": true, "delete": true, "findandmodify": true,
-	"create": true, "createindexes": true, "drop": true, "dropdatabase": true,
-	"dropindexes": true, "renamecollection": true, "collmod": true, "bulkwrite": true,
-}
+// Lower-case OP_MSG command names that write: data writes lock their
+// collection, schema writes lock everything.
+var (
+	dataWrites   = map[string]bool{"insert": true, "update": true, "delete": true, "findandmodify": true}
+	schemaWrites = map[string]bool{
+		"create": true, "createindexes": true, "drop": true, "dropdatabase": true,
+		"dropindexes": true, "renamecollection": true, "collmod": true, "bulkwrite": true,
+	}
+)
 
 type wireMessage struct {
 	raw        []byte // header and body, as read
@@ -79,34 +89,50 @@ func (m *wireMessage) msgFlags() uint32 {
 
 // commandName is the first key of the OP_MSG body section ("" if none).
 func (m *wireMessage) commandName() string {
+	name, _ := m.command()
+	return name
+}
+
+// command returns the first key of the OP_MSG body section and, when its value
+// is a string, that value: the collection a command such as insert or update
+// works on. Both are "" when the message has no readable body.
+func (m *wireMessage) command() (name, collection string) {
 	if m.opCode != opMsg {
-		return ""
+		return "", ""
 	}
 	b := m.raw[headerLen+4:]
 	for len(b) > 0 {
 		kind := b[0]
 		b = b[1:]
 		if len(b) < 4 {
-			return ""
+			return "", ""
 		}
 		size := int(int32(binary.LittleEndian.Uint32(b[0:4])))
 		if size < 5 || size > len(b) {
-			return ""
+			return "", ""
 		}
-		if kind == 0 { // body document: int32 size, then elements (type byte, cstring name, ...)
-			doc := b[:size]
-			if len(doc) < 6 || doc[4] == 0 {
-				return ""
+		if kind == 0 { // body document: int32 size, then elements (type byte, cstring name, value)
+			doc := b[4:size]
+			if len(doc) < 2 || doc[0] == 0 {
+				return "", ""
 			}
-			name := doc[5:]
-			if end := indexByte(name, 0); end >= 0 {
-				return string(name[:end])
+			typ, rest := doc[0], doc[1:]
+			end := indexByte(rest, 0)
+			if end < 0 {
+				return "", ""
 			}
-			return ""
+			name, rest = string(rest[:end]), rest[end+1:]
+			if typ == 0x02 && len(rest) >= 4 { // string: int32 length (with the NUL), bytes
+				n := int(int32(binary.LittleEndian.Uint32(rest[0:4])))
+				if n >= 1 && 4+n <= len(rest) {
+					collection = string(rest[4 : 4+n-1])
+				}
+			}
+			return name, collection
 		}
 		b = b[size:] // kind 1: document sequence, size covers itself
 	}
-	return ""
+	return "", ""
 }
 
 func indexByte(b []byte, c byte) int {
@@ -118,17 +144,32 @@ func indexByte(b []byte, c byte) int {
 	return -1
 }
 
-// isWrite tells whether the request must run under the write lock.
-func (m *wireMessage) isWrite() bool {
+// lockKey tells which write lock the request must run under: "" for none
+// (a read), the collection for a data write, exclusiveLock for anything else
+// that writes or cannot be seen (a compressed message).
+func (m *wireMessage) lockKey() string {
 	switch m.opCode {
 	case opMsg:
-		return writeCommands[strings.ToLower(m.commandName())]
+		name, collection := m.command()
+		name = strings.ToLower(name)
+		switch {
+		case dataWrites[name] && collection != "":
+			return collection
+		case dataWrites[name] || schemaWrites[name]:
+			return exclusiveLock
+		}
+		return ""
 	case opCompressed:
-		return true // cannot see the command; be safe
+		return exclusiveLock
 	default:
-		return false // OP_QUERY handshakes and legacy reads
+		return "" // OP_QUERY handshakes and legacy reads
 	}
 }
+
+// exclusiveLock is the lock key of writes that run with no other write.
+const exclusiveLock = "\x00all"
+
+func (m *wireMessage) isWrite() bool { return m.lockKey() != "" }
 
 // wireProxy accepts clients on a TCP listener and relays each connection to
 // a fresh upstream connection made by dial.
@@ -136,29 +177,32 @@ type wireProxy struct {
 	dial   func() (net.Conn, error)
 	logger *slog.Logger
 
-	writeLock chan struct{} // capacity 1: held from a write request to its reply
-	inFlight  atomic.Int64  // requests waiting for their reply
+	inFlight atomic.Int64 // requests waiting for their reply
 
-	mu    sync.Mutex
-	conns map[*proxyConn]struct{}
-	wg    sync.WaitGroup
+	// Write locks, held from a write request to its reply: every data write
+	// holds schema shared and its collection's lock; other writes hold schema.
+	schema sync.RWMutex
+	mu     sync.Mutex
+	locks  map[string]*sync.Mutex // per collection
+	conns  map[*proxyConn]struct{}
+	wg     sync.WaitGroup
 }
 
 func newWireProxy(dial func() (net.Conn, error), logger *slog.Logger) *wireProxy {
 	return &wireProxy{
-		dial:      dial,
-		logger:    logger,
-		writeLock: make(chan struct{}, 1),
-		conns:     map[*proxyConn]struct{}{},
+		dial:   dial,
+		logger: logger,
+		locks:  map[string]*sync.Mutex{},
+		conns:  map[*proxyConn]struct{}{},
 	}
 }
 
 type proxyConn struct {
 	client, upstream net.Conn
-	closed           chan struct{} // closed when the pair is torn down
-	holdsLock        atomic.Bool
-	waitingFor       atomic.Int32 // requestID of the write holding the lock
-	pending          atomic.Int64 // requests of this connection awaiting reply
+	closed           chan struct{}          // closed when the pair is torn down
+	release          atomic.Pointer[func()] // frees the write locks this connection holds, if any
+	waitingFor       atomic.Int32           // requestID of the write holding them
+	pending          atomic.Int64           // requests of this connection awaiting reply
 }
 
 // serve runs until l is closed.
@@ -210,9 +254,27 @@ func (p *wireProxy) handle(client net.Conn) {
 	p.mu.Unlock()
 }
 
+// acquire takes the locks for key and returns what frees them.
+func (p *wireProxy) acquire(key string) func() {
+	if key == exclusiveLock {
+		p.schema.Lock()
+		return p.schema.Unlock
+	}
+	p.mu.Lock()
+	l, ok := p.locks[key]
+	if !ok {
+		l = &sync.Mutex{}
+		p.locks[key] = l
+	}
+	p.mu.Unlock()
+	p.schema.RLock()
+	l.Lock()
+	return func() { l.Unlock(); p.schema.RUnlock() }
+}
+
 func (p *wireProxy) releaseLock(pc *proxyConn) {
-	if pc.holdsLock.CompareAndSwap(true, false) {
-		<-p.writeLock
+	if release := pc.release.Swap(nil); release != nil {
+		(*release)()
 	}
 }
 
@@ -227,15 +289,19 @@ func (p *wireProxy) clientToUpstream(pc *proxyConn) {
 			return
 		}
 		expectsReply := m.msgFlags()&msgFlagMoreToCome == 0
-		locked := m.isWrite() && expectsReply
-		if locked {
+		if key := m.lockKey(); key != "" && expectsReply {
+			// A connection sends its next request only after the reply to this one
+			// (or it is torn down, which releases the locks), so waiting here never
+			// waits on ourselves.
+			release := p.acquire(key)
 			select {
-			case p.writeLock <- struct{}{}:
-			case <-pc.closed: // e.g. upstream died while this connection held the lock
+			case <-pc.closed: // e.g. upstream died while we waited
+				release()
 				return
+			default:
 			}
 			pc.waitingFor.Store(m.requestID)
-			pc.holdsLock.Store(true)
+			pc.release.Store(&release)
 		}
 		if expectsReply {
 			pc.pending.Add(1)
@@ -269,7 +335,7 @@ func (p *wireProxy) upstreamToClient(pc *proxyConn) {
 			} else {
 				pc.pending.Store(0)
 			}
-			if pc.holdsLock.Load() && m.responseTo == pc.waitingFor.Load() {
+			if pc.release.Load() != nil && m.responseTo == pc.waitingFor.Load() {
 				p.releaseLock(pc)
 			}
 		}

@@ -13,8 +13,11 @@ import (
 )
 
 // bsonDoc encodes {key: "x"} (one string element) as BSON.
-func bsonDoc(key string) []byte {
-	val := []byte("x\x00")
+func bsonDoc(key string) []byte { return bsonDocOn(key, "x") }
+
+// bsonDocOn encodes {key: value} (one string element) as BSON.
+func bsonDocOn(key, value string) []byte {
+	val := []byte(value + "\x00")
 	elem := append([]byte{0x02}, append([]byte(key), 0)...)
 	elem = binary.LittleEndian.AppendUint32(elem, uint32(len(val)))
 	elem = append(elem, val...)
@@ -26,6 +29,11 @@ func bsonDoc(key string) []byte {
 // buildOpMsg builds an OP_MSG with a document-sequence section first (as some
 // drivers send) when withSequence is set, then the body section.
 func buildOpMsg(requestID, responseTo int32, flags uint32, command string, withSequence bool) []byte {
+	return buildOpMsgOn(requestID, responseTo, flags, command, "x", withSequence)
+}
+
+// buildOpMsgOn is buildOpMsg for a command on the given collection.
+func buildOpMsgOn(requestID, responseTo int32, flags uint32, command, collection string, withSequence bool) []byte {
 	body := binary.LittleEndian.AppendUint32(nil, flags)
 	if withSequence {
 		doc := bsonDoc("a")
@@ -36,7 +44,7 @@ func buildOpMsg(requestID, responseTo int32, flags uint32, command string, withS
 		body = append(body, doc...)
 	}
 	body = append(body, 0)
-	body = append(body, bsonDoc(command)...)
+	body = append(body, bsonDocOn(command, collection)...)
 	msg := binary.LittleEndian.AppendUint32(nil, uint32(headerLen+len(body)))
 	msg = binary.LittleEndian.AppendUint32(msg, uint32(requestID))
 	msg = binary.LittleEndian.AppendUint32(msg, uint32(responseTo))
@@ -85,8 +93,8 @@ func TestCommandNameAndWriteDetection(t *testing.T) {
 	}
 	for _, c := range cases {
 		m := parse(t, buildOpMsg(7, 0, 0, c.command, c.sequence))
-		if got := m.commandName(); got != c.command {
-			t.Errorf("commandName = %q, want %q", got, c.command)
+		if got, coll := m.command(); got != c.command || coll != "x" {
+			t.Errorf("command = %q on %q, want %q on \"x\"", got, coll, c.command)
 		}
 		if got := m.isWrite(); got != c.write {
 			t.Errorf("%s: isWrite = %v, want %v", c.command, got, c.write)
@@ -112,6 +120,8 @@ type fakeUpstream struct {
 	delay               time.Duration
 	writes, reads       atomic.Int32
 	maxWrites, maxReads atomic.Int32
+	exclusive           atomic.Bool  // an exclusive-lock write is being handled
+	overlaps            atomic.Int32 // writes that ran beside an exclusive-lock write
 }
 
 func newFakeUpstream(t *testing.T, delay time.Duration) *fakeUpstream {
@@ -154,8 +164,19 @@ func (u *fakeUpstream) serve(c net.Conn) {
 		if m.isWrite() {
 			counter, max = &u.writes, &u.maxWrites
 		}
-		raiseMax(max, counter.Add(1))
+		n := counter.Add(1)
+		raiseMax(max, n)
+		excl := m.lockKey() == exclusiveLock
+		if m.isWrite() && (u.exclusive.Load() || (excl && n > 1)) {
+			u.overlaps.Add(1)
+		}
+		if excl {
+			u.exclusive.Store(true)
+		}
 		time.Sleep(u.delay)
+		if excl {
+			u.exclusive.Store(false)
+		}
 		counter.Add(-1)
 		if _, err := c.Write(buildOpMsg(m.requestID+1000, m.requestID, 0, "ok", false)); err != nil {
 			return
@@ -221,6 +242,49 @@ func TestWritesSerialisedReadsConcurrent(t *testing.T) {
 	}
 	if got := up.maxReads.Load(); got < 2 {
 		t.Errorf("upstream saw at most %d reads at once; reads should not be serialised", got)
+	}
+}
+
+// Data writes to different collections run at the same time; data writes to
+// one are serialised; schema writes run with no other write.
+func TestWriteLockIsPerCollection(t *testing.T) {
+	up := newFakeUpstream(t, 30*time.Millisecond)
+	_, addr := startProxy(t, up.ln.Addr().String())
+	var wg sync.WaitGroup
+	for client, coll := range []string{"task_results", "plan_runs", "plan_runs", "schema"} {
+		command := "update"
+		if coll == "schema" {
+			command = "createIndexes"
+		}
+		wg.Add(1)
+		go func(client int, command, coll string) {
+			defer wg.Done()
+			c, err := net.Dial("tcp", addr)
+			if err != nil {
+				t.Error(err)
+				return
+			}
+			defer c.Close()
+			r := bufio.NewReader(c)
+			for i := 0; i < 4; i++ {
+				id := int32(client*100 + i)
+				if _, err := c.Write(buildOpMsgOn(id, 0, 0, command, coll, false)); err != nil {
+					t.Error(err)
+					return
+				}
+				if _, err := readWireMessage(r); err != nil {
+					t.Error(err)
+					return
+				}
+			}
+		}(client, command, coll)
+	}
+	wg.Wait()
+	if got := up.maxWrites.Load(); got != 2 {
+		t.Errorf("upstream saw at most %d writes at once, want 2 (one per collection)", got)
+	}
+	if got := up.overlaps.Load(); got != 0 {
+		t.Errorf("%d writes ran beside a schema write", got)
 	}
 }
 

@@ -43,6 +43,7 @@ func runWorker(socket, dataDir string, level slog.Level) error {
 
 	done := make(chan error, 1)
 	go func() { done <- fdb.Run(ctx) }()
+	go newIDIndexer(dataDir, logger).run(ctx)
 	fmt.Fprintln(os.Stdout, workerReadyLine)
 
 	select {

@@ -44,6 +44,7 @@ class Run:
     acked: set[str] = field(default_factory=set)
     resumed: bool = False                       # after a restart every send may be a repeat
     idle_told: set[str] = field(default_factory=set)   # agents announced idle since their last task
+    store_id: Any = None                        # _id of its plan_runs document
 
     def __post_init__(self) -> None:
         self.set_tasks(self.plan["tasks"])
@@ -68,7 +69,7 @@ class Dispatcher:
         self._events: queue.Queue = queue.Queue()
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._seq = itertools.count()
-        self._dirty: dict[str, dict[str, Any]] = {}
+        self._dirty: dict[str, tuple[Any, dict[str, Any]]] = {}   # recipe -> (store id, document)
         self._dirty_lock = threading.Condition()
         self._stop = threading.Event()
         self._engine = threading.Thread(target=self._loop, name="engine", daemon=True)
@@ -134,7 +135,7 @@ class Dispatcher:
     # -- persistence (write-behind) ---------------------------------------------
     def _save(self, run: Run) -> None:
         with self._dirty_lock:
-            self._dirty[run.recipe] = run.doc()
+            self._dirty[run.recipe] = (run.store_id, run.doc())
             self._dirty_lock.notify()
 
     def _persist_loop(self) -> None:
@@ -150,12 +151,12 @@ class Dispatcher:
             with self._dirty_lock:
                 batch.update(self._dirty)
                 self._dirty = {}
-            for recipe, doc in batch.items():
+            for recipe, (store_id, doc) in batch.items():
                 try:
-                    self.store.upsert(st.PLAN_RUNS, doc)
+                    self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
                 except st.StoreUnavailable:
                     with self._dirty_lock:  # keep the newest version and try again shortly
-                        self._dirty.setdefault(recipe, doc)
+                        self._dirty.setdefault(recipe, (store_id, doc))
                     log.warning("store unreachable; plan run state kept in memory", extra={"recipe": recipe})
                     self._stop.wait(0.5)
                     if self._stop.is_set():
@@ -178,11 +179,6 @@ class Dispatcher:
                 return {"recipe": recipe, "accepted": True, "resumed": True}
             raise RequestError("conflict", f"plan run {recipe!r} exists ({run.status}); use a new recipe")
         try:
-            if self.store.count(st.PLAN_RUNS, {"recipe": recipe}):
-                raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe")
-        except st.StoreUnavailable:
-            raise RequestError("unavailable", "document store unreachable") from None
-        try:
             check_plan(plan, self._properties())
         except PlanRejected as exc:
             log.info("plan rejected", extra={"recipe": recipe, "reason": str(exc)})
@@ -192,8 +188,12 @@ class Dispatcher:
         run = Run(recipe, plan, {t["id"]: {"status": "pending", "attempt": 0} for t in plan["tasks"]})
         # Stored before it is accepted: a dispatcher killed a moment later resumes it. Later
         # changes are written behind; the stored results tell a resumed run what finished.
+        # The unique index on the recipe refuses a run that exists already (of an earlier
+        # process, or ended and forgotten).
         try:
-            self.store.upsert(st.PLAN_RUNS, run.doc())
+            run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
+        except st.Duplicate:
+            raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None
         except st.StoreUnavailable:
             raise RequestError("unavailable", "document store unreachable: the plan run cannot be kept") from None
         self.runs[recipe] = run
@@ -267,7 +267,8 @@ class Dispatcher:
                 ts["attempt"] = max(ts["attempt"], r.get("attempt", 0))
                 if r["outcome"] == 1:
                     ts.update(status="finished", t_start=r["t_start"], t_end=r["t_end"])
-            run = Run(d["recipe"], d["plan"], tasks, t_start=d.get("t_start") or clock.now(), resumed=True)
+            run = Run(d["recipe"], d["plan"], tasks, t_start=d.get("t_start") or clock.now(), resumed=True,
+                      store_id=d["_id"])
             self.runs[run.recipe] = run
             log.info("resuming plan run", extra={"recipe": run.recipe})
             self._event(run, "resumed")

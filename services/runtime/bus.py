@@ -76,9 +76,10 @@ def _encode(message: Any) -> bytes:
 class Bus:
     """A service's Zenoh session. Use as a context manager so the session is always closed."""
 
-    def __init__(self, cfg: RuntimeConfig, service: str, wait: float = 0.0):
+    def __init__(self, cfg: RuntimeConfig, service: str, wait: float = 0.0, stop: threading.Event | None = None):
         """wait: seconds to keep trying while no router answers (a service starting beside
-        its router); 0 fails at once with zenoh.ZError."""
+        its router); 0 fails at once with zenoh.ZError, as does `stop` being set meanwhile
+        (a service told to stop while it waits)."""
         self.cfg = cfg
         self.service = service
         self.prefix = f"hrc/{cfg.cell}"
@@ -88,9 +89,8 @@ class Bus:
                 self._session = zenoh.open(zenoh_config(cfg))
                 break
             except zenoh.ZError:
-                if time.monotonic() >= deadline:
+                if time.monotonic() >= deadline or (stop or threading.Event()).wait(0.2):
                     raise
-                time.sleep(0.2)
         self._entities: list[Any] = []
         self._queues: list[queue.Queue] = []
         self._threads: list[threading.Thread] = []

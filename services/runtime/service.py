@@ -7,6 +7,8 @@ import threading
 from contextlib import ExitStack
 from typing import Callable, Protocol, TypeVar
 
+import zenoh
+
 from .bus import Bus
 from .config import ConfigError, RuntimeConfig
 from .log import setup_logging
@@ -41,17 +43,26 @@ def run(name: str, config_cls: type[C], setup: Callable[[C, Bus], Callable[[], N
     stop = stop_event()
     with ExitStack() as sessions:
         cleanups = []
-        for cell in cfg.cell_list():
-            cell_cfg = cfg.for_cell(cell)
-            bus = sessions.enter_context(Bus(cell_cfg, name, wait=30.0))
-            cleanups.append(setup(cell_cfg, bus))
-            bus.declare_alive()
-        log.info("ready", extra={"cells": cfg.cell_list()})
-        stop.wait()
-        log.info("stopping")
-        for cleanup in reversed(cleanups):
-            if cleanup:
-                cleanup()
+        try:
+            for cell in cfg.cell_list():
+                cell_cfg = cfg.for_cell(cell)
+                try:
+                    bus = sessions.enter_context(Bus(cell_cfg, name, wait=30.0, stop=stop))
+                except zenoh.ZError as exc:
+                    if stop.is_set():  # told to stop while it waited for the router
+                        break
+                    print(f"{name}: no Zenoh router at {cell_cfg.zenoh_connect} within 30 s: {exc}", file=sys.stderr)
+                    raise SystemExit(1) from None
+                cleanups.append(setup(cell_cfg, bus))
+                bus.declare_alive()
+            else:
+                log.info("ready", extra={"cells": cfg.cell_list()})
+            stop.wait()
+            log.info("stopping")
+        finally:
+            for cleanup in reversed(cleanups):
+                if cleanup:
+                    cleanup()
 
 
 class Component(Protocol):

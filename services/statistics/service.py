@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import logging
+import random
 import threading
 import time
 from typing import Any
@@ -21,6 +22,7 @@ from . import IncrementalFit, InvalidResultError, fit
 
 log = logging.getLogger("statistics")
 
+COUNT_SHARE = 20  # a reconcile check waits at least this many times its count's duration
 CHART_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 RESULT_FIELDS = {"_id": 1, "idempotency_key": 1, "name": 1, "agent": 1, "outcome": 1, "recipe": 1, "t_start": 1,
                  "t_end": 1}
@@ -34,7 +36,7 @@ class StatisticsService:
         self._inc = IncrementalFit()
         self._seen: set[str] = set()
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
-        self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
+        self._written: dict[str, st.Written] = {}  # what the last write left in the store
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)
@@ -136,6 +138,12 @@ class StatisticsService:
 
     def _write_loop(self) -> None:
         last_full = last_check = time.monotonic()
+        behind: int | None = None  # stored results at the last check, when more than were counted
+        # Counting the stored results reads the whole collection on the embedded docstore: the
+        # next check waits at least COUNT_SHARE times as long as the last count took, so checks
+        # take a bounded share of the store, and a random offset keeps the cells of one process
+        # from counting all at once.
+        check_every = self.cfg.statistics_reconcile * random.uniform(0.75, 1.25)
         while not self._stop.is_set():
             periods = [p for p in (self.cfg.statistics_schedule, self.cfg.statistics_reconcile) if p]
             self._dirty.wait(min(periods) if periods else None)
@@ -147,13 +155,23 @@ class StatisticsService:
                 if self.cfg.statistics_schedule and now - last_full >= self.cfg.statistics_schedule:
                     last_full = now
                     self.rebuild()
-                elif self.cfg.statistics_reconcile and now - last_check >= self.cfg.statistics_reconcile:
-                    last_check = now
+                elif self.cfg.statistics_reconcile and now - last_check >= check_every:
                     with self._lock:
                         counted = len(self._seen)
-                    if self.store.count(st.TASK_RESULTS) != counted:
-                        log.info("stored results differ from those counted; rebuilding")
+                    stored = self.store.count(st.TASK_RESULTS)
+                    last_check = time.monotonic()
+                    check_every = max(self.cfg.statistics_reconcile, COUNT_SHARE * (last_check - now))
+                    # Results stored a moment ago may still be on their way here: only results
+                    # that were stored one whole period ago and are still not counted (an
+                    # announcement lost), or fewer stored than counted, mean a rebuild. Rebuilding
+                    # at every passing difference would rebuild all the time under load.
+                    if stored < counted or (behind is not None and counted < behind):
+                        log.info("stored results differ from those counted; rebuilding",
+                                 extra={"stored": stored, "counted": counted})
                         self.rebuild()
+                        behind = None
+                    else:
+                        behind = stored if stored > counted else None
                 if not self._dirty.is_set():
                     continue
                 self._dirty.clear()

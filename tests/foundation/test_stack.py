@@ -92,3 +92,23 @@ def test_bad_config_is_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "services.hrc.main", "status"], capture_output=True, text=True,
                        timeout=30, env={**os.environ, "HRC_CELL": "bad cell!"})
     assert r.returncode == 2 and "HRC_CELL" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_service_waiting_for_its_router_stops_at_once_on_sigterm(tmp_path):
+    """A service started before its router waits for it (up to 30 s), but a SIGTERM meanwhile
+    ends it at once and cleanly."""
+    env = {**os.environ, "HRC_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}", "HRC_DATA_DIR": str(tmp_path)}
+    p = subprocess.Popen([sys.executable, "-m", "services.dispatcher"], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)  # imported and waiting for the router
+        assert p.poll() is None
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        code = p.wait(timeout=10)
+        took = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+        p.communicate()
+    assert code == 0 and took < 1.5, (code, took)
