@@ -497,6 +497,8 @@ class Cell:
             self._posture = self._hk.home_posture()
             self._set_human(self._posture)
             self._zone_dirty = True
+            self._resume_k = 0
+            self._zone = ZONE_GREEN
             self._update_zone()
 
     def _check_open(self) -> None:
@@ -541,7 +543,12 @@ class Cell:
 
     @property
     def speed_scale(self) -> float:
-        return self._scale
+        return self._robot_scale()
+
+    def _robot_scale(self) -> float:
+        """The monitor's speed factor for the robot: the zone's, but 0 until `safety.resume_delay`
+        has passed since the zone last left red (the automatic restart after a protective stop)."""
+        return 0.0 if self._k < self._resume_k else self._scale
 
     def holding(self, agent: str) -> str | None:
         return self._agent(agent).holding
@@ -598,7 +605,7 @@ class Cell:
                 "sim_time": self.sim_time,
                 "safety": {
                     "zone": self._zone,
-                    "speed_scale": self._scale,
+                    "speed_scale": self._robot_scale(),
                     "min_distance": self._query_distance(5.0),
                 },
                 "agents": agents,
@@ -1012,19 +1019,22 @@ class Cell:
             return
         s = self.config.safety
         d = self._query_distance(s.orange_distance)
+        was_red = self._zone == ZONE_RED if hasattr(self, "_zone") else False
         if d < s.red_distance:
             self._zone, self._scale = ZONE_RED, 0.0
         elif d < s.orange_distance:
             self._zone, self._scale = ZONE_ORANGE, s.orange_scale
         else:
             self._zone, self._scale = ZONE_GREEN, 1.0
+        if was_red and self._zone != ZONE_RED and s.resume_delay > 0:
+            self._resume_k = self._k + int(round(s.resume_delay / self.dt))
         self._human_scale = self._human_caution.get(self._zone, 1.0)
         self._zone_dirty = False
 
     # --- stepping ------------------------------------------------------------------------------
     def _step(self) -> list[TaskEvent]:
         dt = self.dt
-        scale = self._scale  # the monitor's reading from the current geometry
+        scale = self._robot_scale()  # the monitor's reading from the current geometry
         self._k += 1
         finished = []
         timeout = self.config.sim.task_timeout

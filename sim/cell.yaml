@@ -7,20 +7,24 @@
 #
 # Layout seen from above (not to scale):
 #
-#   y ^      rail + carriage (linear axis, 1.5 m travel) ==============================
-#     |  +-----------------------------------------------------------------------------+
-#     |  |                                          [orange x6]                        |
-#     |  |  [white x6]                         [blue x6]  [robot release x12]          |
-#     |  |  [human release x12]                 shared                                 |
-#     |  +-----------------------------------------------------------------------------+
+#   y ^      rail + carriage (linear axis, 2.4 m travel) ===============================================
+#     |  +-----------------------------------------------------------------------------------------------+
+#     |  |                                                                               [orange x6]     |
+#     |  |  [white x6]                         [blue x6][robot release x12]                              |
+#     |  |  [human release x12]                 shared   (the mosaic)                                   |
+#     |  +-----------------------------------------------------------------------------------------------+
 #     |        (human stands here, facing +y, steps along x)
 #     +--------------------------------------------------------------------------> x
 #
-# Why this layout: the robot's own cubes and release area lie within about a metre of the blue
-# cubes, so a human picking or placing blue (its hand in the shared area, next to the robot)
-# slows every robot task; the white cubes and the human's release area lie more than the orange
-# distance from anywhere the robot works, so white tasks never slow it. The orange cubes sit
-# behind the blue ones, out of the human's reach even at full lean.
+# Why this layout (issue #7: the structure of the authors' 'safety areas' cell): the robot's release
+# area (the mosaic it builds) lies right beside the blue cubes of the shared area, while its orange
+# stock sits at the far end of a 2.4 m linear axis, ~1.6 m from the shared area. So which tasks
+# overlap matters: a human picking or placing blue stops or slows the robot while it works at the
+# mosaic or in the shared area (place_orange, its blue tasks, the start of pick_orange) but hardly
+# while it fetches orange cubes at the far end (as in the authors' data: pick_orange with the
+# human's pick_blue 1.03, place_orange with it 2.34). The white cubes and the human's release area
+# lie more than the orange distance from anywhere the robot works, so white tasks never slow it.
+# The orange cubes are far out of the human's reach.
 #
 # Slot grids: `origin` is the centre of the first slot (x, y); slots fill `cols` along +x with
 # pitch[0] and `rows` along +y with pitch[1]. Slots are numbered row by row from 1.
@@ -31,8 +35,8 @@ sim:
   visual_meshes: true      # false: draw the UR5e with its light collision meshes (faster load/render)
 
 table:
-  center: [1.45, 0.0]      # x, y of the table top centre
-  size: [2.9, 0.8]         # length (x), depth (y)
+  center: [1.9, 0.0]       # x, y of the table top centre
+  size: [3.8, 0.8]         # length (x), depth (y): long enough for the far orange stock
   height: 0.75             # z of the top surface
   thickness: 0.04
 
@@ -44,22 +48,22 @@ cubes:                     # six per colour, resting on the table
     rows: 2
     cols: 3
     pitch: [0.12, 0.12]
-  blue:                    # shared area, reachable by both
-    origin: [1.42, -0.10]
+  blue:                    # shared area, reachable by both; > 1.0 m (the orange distance) from the white work
+    origin: [1.65, -0.10]
     rows: 2
     cols: 3
     pitch: [0.12, 0.12]
-  orange:                  # reachable by the robot only: right behind the blue cubes, out of the human's reach
-    origin: [1.60, 0.18]
+  orange:                  # reachable by the robot only: the far end of the axis, ~1.6 m from the shared area
+    origin: [3.30, 0.12]
     rows: 2
     cols: 3
     pitch: [0.12, 0.12]
 
 release_areas:             # one per agent; a place task uses the free slot nearest to the hand/TCP
-  ur5_on_guide:
-    origin: [1.84, -0.06]
-    rows: 2
-    cols: 6
+  ur5_on_guide:             # the robot's mosaic, right beside the blue cubes (12 slots, 4 x 3)
+    origin: [1.97, 0.0]
+    rows: 3
+    cols: 4
     pitch: [0.08, 0.08]
   human_right_arm:
     origin: [0.08, -0.34]
@@ -75,8 +79,8 @@ robot:
   name: ur5_on_guide
   rail:
     origin: [1.1, 0.60, 0.0]   # world position of the rail's start (x), its line (y), the floor (z)
-    length: 1.8
-    travel: 1.5                # prismatic joint range [0, travel]; carriage x = origin.x + (length - travel)/2 + q
+    length: 2.7                # a 2.4 m-stroke linear axis (common for gantry/track-mounted cobots)
+    travel: 2.4                # prismatic joint range [0, travel]; carriage x = origin.x + (length - travel)/2 + q
     height: 0.72               # rail top
     carriage: [0.3, 0.3, 0.05] # carriage box; the UR5e base sits on top of it
   gripper_length: 0.15         # tool flange to TCP (finger tips)
@@ -103,7 +107,7 @@ human:
   stand_y: -0.62               # y of the hip (the human faces +y)
   hip_height: 0.95
   home_x: 0.32                 # hip x at rest
-  x_range: [0.0, 1.35]         # the human steps sideways within this range
+  x_range: [0.0, 1.7]          # the human steps sideways within this range (to the blue cubes)
   max_lean: 0.6                # rad, forward lean of the torso when a target is far
   rest_hand: [0.42, -0.47, 0.95]  # hand position at rest, relative to the world, with the hip at home_x
   torso: {radius: 0.16, length: 0.34}   # capsule from the hip up; length = straight part
@@ -129,19 +133,28 @@ human:
   # A pick ends with the cube in hand, lifted this much straight up from where it was grasped
   # (the following place starts there); a place ends with the hand withdrawn to rest.
   pick_lift: 0.06
-  # Optional human caution: speed factor of the human's movements while the zone is red/orange
-  # (1.0 = the human ignores the robot, as in the authors' setting; < 1 models hesitation).
-  caution: {red: 1.0, orange: 1.0}
+  # Human caution: speed factor of the human's movements while the zone is red/orange (1.0 = the
+  # human ignores the robot). People measurably slow down and hesitate when their hand is close
+  # to a robot arm; in the red zone the hand is within 0.5 m of an arm that has just stopped and
+  # may restart, so the human creeps (15 % of the free speed), in the orange zone it moves at half.
+  caution: {red: 0.15, orange: 0.5}
   failure_probability: 0.0
 
-safety:                        # ISO/TS 15066 speed and separation monitoring
-  red_distance: 0.45           # min human-robot distance below this: protective stop (scale 0)
-  orange_distance: 0.95        # below this: reduced speed
-  orange_scale: 0.5            # fraction of nominal speed in the orange zone
+safety:                        # ISO/TS 15066 speed and separation monitoring (at least as strict as the
+                               # authors' 'safety areas' scenario: the red area stops the robot)
+  red_distance: 0.5            # min human-robot distance below this: protective stop (scale 0)
+  # Below this: reduced speed. ISO 13855 / TS 15066 protective separation: a 1.6 m/s hand over
+  # ~0.5 s of sensing + stopping is 0.8 m, plus robot travel and intrusion allowance: 1.0 m.
+  orange_distance: 1.0
+  orange_scale: 0.25           # fraction of nominal speed in the orange zone (~250 mm/s TCP, a usual
+                               # collaborative reduced speed)
+  # A protective stop restarts automatically only this long after the separation is restored
+  # (a restart hysteresis, so the robot does not jerk on and off at the zone border).
+  resume_delay: 2.0
 
 render:                        # default camera of render_png (TinyRenderer, CPU only)
-  camera_target: [1.3, 0.0, 0.8]
-  camera_distance: 3.3
+  camera_target: [1.85, 0.0, 0.8]
+  camera_distance: 4.1
   camera_yaw: 35.0             # degrees; 0 looks from the human's side along +y
   camera_pitch: -45.0
   fov: 50.0

@@ -172,6 +172,9 @@ class SafetySettings(_Model):
     red_distance: Pos
     orange_distance: Pos
     orange_scale: Annotated[float, Field(gt=0, le=1)] = 0.5
+    # After a protective stop the robot restarts automatically only this long after the separation
+    # is restored (0: at once).
+    resume_delay: Annotated[float, Field(ge=0, le=10)] = 0.0
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySettings":

@@ -83,7 +83,8 @@ class Dispatcher:
         b = self.bus
         b.serve(b.key("dispatcher", "plan"), "plan", lambda k, plan: self.call(self._submit, plan))
         b.serve(b.key("dispatcher", "command"), "plan_command", lambda k, cmd: self.call(self._command, cmd))
-        b.subscribe(b.key("task", "*", "feedback"), "task_feedback", lambda k, fb: self.post(self._feedback, fb))
+        # Feedback is parsed and handled on the engine thread itself (no worker in between).
+        b.subscribe(b.key("task", "*", "feedback"), "task_feedback", lambda k, fb: self._feedback(fb), deliver=self.post)
 
     def stop(self) -> None:
         self._stop.set()

@@ -44,21 +44,28 @@ class SimulatedCell:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="simulation", daemon=True)
 
-    def register_skills(self) -> None:
-        """Put the cell's task properties in the store, once it is reachable; what the store
-        already holds (an operator's own edits) is kept."""
-        while not self._stop.is_set():
-            try:
-                for p in self.cell.task_properties():
-                    if not self.store.count(st.TASK_PROPERTIES, {"name": p["name"]}):
-                        self.store.upsert(st.TASK_PROPERTIES, p)
-                return
-            except st.StoreUnavailable:
-                log.warning("store unreachable; task properties will be registered when it is back")
-                self._stop.wait(1.0)
+    def register_skills(self) -> bool:
+        """Put the cell's task properties in the store; what the store already holds (an
+        operator's own edits) is kept. False if the store is unreachable."""
+        try:
+            known = {p["name"] for p in self.store.find(st.TASK_PROPERTIES, projection={"name": 1})}
+            for p in self.cell.task_properties():
+                if p["name"] not in known:
+                    self.store.upsert(st.TASK_PROPERTIES, p)
+            return True
+        except st.StoreUnavailable:
+            return False
+
+    def _register_skills_later(self) -> None:
+        while not self._stop.wait(1.0) and not self.register_skills():
+            pass
 
     def start(self) -> None:
-        threading.Thread(target=self.register_skills, name="skills", daemon=True).start()
+        # Registered before the service declares itself alive, so a plan sent as soon as the
+        # executor is alive finds its tasks; with the store down, as soon as it is back.
+        if not self.register_skills():
+            log.warning("store unreachable; task properties will be registered when it is back")
+            threading.Thread(target=self._register_skills_later, name="skills", daemon=True).start()
         b = self.bus
         for agent, prefix in self.prefix.items():
             b.subscribe(b.key(prefix, agent, "goal"), "executor_goal", lambda k, m, a=agent: self.inbox.put(("goal", a, m)))

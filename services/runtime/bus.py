@@ -127,15 +127,13 @@ class Bus:
             schemas.validate(schema, message)
         self._session.put(key, _encode(message))
 
-    def subscribe(self, key_expr: str, schema: str, handler: Callable[[str, Any], None]) -> None:
+    def subscribe(self, key_expr: str, schema: str, handler: Callable[[str, Any], None],
+                  deliver: Callable[[Callable[[Any], None], Any], None] | None = None) -> None:
         """Call handler(key, message) for each valid message; reject others with a logged
-        reason and an error message on hrc/<cell>/errors/<service>."""
-        q: queue.Queue = queue.Queue()
-        sub = self._session.declare_subscriber(
-            key_expr, lambda s: q.put((str(s.key_expr), s.payload.to_bytes()))
-        )
-        self._entities.append(sub)
-
+        reason and an error message on hrc/<cell>/errors/<service>. The subscription's own
+        worker thread does this, or, with `deliver`, the caller's: deliver(work, item) must
+        only enqueue work(item) for a thread of its own (a service with one engine thread
+        saves a thread hand-off per message)."""
         def work(item: tuple[str, bytes]) -> None:
             key, payload = item
             try:
@@ -145,6 +143,13 @@ class Bus:
                 return
             handler(key, message)
 
+        if deliver is not None:
+            self._entities.append(self._session.declare_subscriber(
+                key_expr, lambda s: deliver(work, (str(s.key_expr), s.payload.to_bytes()))))
+            return
+        q: queue.Queue = queue.Queue()
+        self._entities.append(self._session.declare_subscriber(
+            key_expr, lambda s: q.put((str(s.key_expr), s.payload.to_bytes()))))
         self._worker(q, work, f"sub:{key_expr}")
 
     def reject(self, key: str, reason: str) -> None:

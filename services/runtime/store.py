@@ -40,8 +40,6 @@ SECONDARY_INDEXES: dict[str, list[tuple[str, ...]]] = {
 StoreUnavailable = errors.ConnectionFailure
 # A document whose natural key is taken already.
 Duplicate = errors.DuplicateKeyError
-# What replace_all wrote: natural key -> (_id, document; None if not known).
-Written = dict[tuple, tuple[Any, dict[str, Any] | None]]
 
 
 def result_key(doc: dict[str, Any]) -> str:
@@ -155,34 +153,26 @@ class Store:
         self.db[collection].replace_one({"_id": _id}, body, upsert=True)
 
     def replace_all(self, collection: str, docs: list[dict[str, Any]], cell: str | None = None,
-                    previous: Written | None = None) -> Written:
+                    previous: dict[tuple, dict[str, Any]] | None = None) -> dict[tuple, dict[str, Any]]:
         """Make the cell's collection hold exactly docs (derived collections: durations,
-        synergies). Writes first, then removes what is no longer computed, so readers never
-        see an empty collection in between. Returns what the collection now holds, by natural
-        key, with each document's _id: passed back as `previous`, only documents that changed
-        are written, by _id (each write is serialised in the store, a recompute after one new
-        result changes a handful of documents, and the embedded docstore finds a document by
-        _id at once but by any other field only by reading the whole collection)."""
+        synergies). Upserts first, then removes what is no longer computed, so readers never
+        see an empty collection in between. With `previous` (what the last call returned) only
+        documents that changed are written: each write is serialised in the store, and a
+        recompute after one new result changes a handful of documents, not all of them."""
         cell = cell or self.cfg.cell
         key = NATURAL_KEYS[collection]
-        if previous is None:  # what the store holds: one read
-            previous = {tuple(o.get(k) for k in key): (o["_id"], None)
-                        for o in self.db[collection].find({"cell": cell}, {k: 1 for k in key})}
-        written: Written = {}
-        for k, d in (current := {tuple(d[k] for k in key): d for d in docs}).items():
-            _id, old = previous.get(k, (None, None))
-            try:
-                if _id is None:
-                    _id = self.insert_new(collection, d, cell)
-                elif old != d:
-                    self.replace_by_id(collection, _id, d, cell)
-            except Duplicate:  # another writer (an import) re-created it meanwhile: by natural key
+        current = {tuple(d[k] for k in key): d for d in docs}
+        for k, d in current.items():
+            if previous is None or previous.get(k) != d:
                 self.upsert(collection, d, cell)
-                _id = self.db[collection].find_one({"cell": cell, **dict(zip(key, k))}, {"_id": 1})["_id"]
-            written[k] = (_id, d)
-        for k in previous.keys() - current.keys():
-            self.db[collection].delete_one({"_id": previous[k][0]})
-        return written
+        if previous is None:
+            for old in self.db[collection].find({"cell": cell}, {k: 1 for k in key}):
+                if tuple(old.get(k) for k in key) not in current:
+                    self.db[collection].delete_one({"_id": old["_id"]})
+        else:
+            for k in previous.keys() - current.keys():
+                self.db[collection].delete_one({"cell": cell, **dict(zip(key, k))})
+        return current
 
     def find(self, collection: str, filt: dict[str, Any] | None = None, cell: str | None = None,
              sort: list[tuple[str, int]] | None = None, skip: int = 0, limit: int = 0,

@@ -36,7 +36,7 @@ class StatisticsService:
         self._inc = IncrementalFit()
         self._seen: set[str] = set()
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
-        self._written: dict[str, st.Written] = {}  # what the last write left in the store
+        self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)

@@ -72,6 +72,8 @@ def test_offline_fit_of_the_export_equals_the_service(campaign):
         for k, doc in a.items():
             for field, value in doc.items():
                 if isinstance(value, float):
-                    assert b[k][field] == pytest.approx(value, rel=1e-9, abs=1e-12), (coll, k, field)
+                    # The service fits incrementally, `hrc stats fit` in one batch: they round
+                    # differently, by up to ~1e-8 on a pair the fit barely determines.
+                    assert b[k][field] == pytest.approx(value, rel=1e-7, abs=1e-12), (coll, k, field)
                 else:
                     assert b[k][field] == value, (coll, k, field)

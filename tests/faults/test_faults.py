@@ -123,7 +123,7 @@ def test_each_component_killed_mid_plan(stack, logdir, keep_logs_on_failure):
             ours = {tuple(d[k] for k in key): d["synergy"] for d in store.find("task_synergies")}
             return durations == {(d["agent"], d["name"]): d["counter"] for d in offline.task_durations} \
                 and ours.keys() == theirs.keys() \
-                and all(ours[k] == pytest.approx(v, rel=1e-9) for k, v in theirs.items() if v is not None)
+                and all(ours[k] == pytest.approx(v, rel=1e-7) for k, v in theirs.items() if v is not None)  # incremental vs batch rounding
         t = time.monotonic()
         wait_until(converged, 30, 0.3, what="statistics converged to the fault-free fit")
         rows.append(("(statistics)", "converged", round(time.monotonic() - t, 1), 0, 0, "equal to an offline fit"))

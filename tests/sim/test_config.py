@@ -22,7 +22,7 @@ def _write(tmp_path: Path, mutate) -> Path:
 def test_packaged_config_loads():
     cfg = load_config()
     assert cfg.robot.name == "ur5_on_guide" and cfg.human.name == "human_right_arm"
-    assert cfg.robot.rail.travel == pytest.approx(1.5)
+    assert cfg.robot.rail.travel == pytest.approx(2.4)
     assert cfg.cubes.white.count == cfg.cubes.orange.count == cfg.cubes.blue.count == 6
     assert cfg.safety.red_distance < cfg.safety.orange_distance
 

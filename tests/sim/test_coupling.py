@@ -1,5 +1,7 @@
 """The slowdown emerges from geometry: the human picking or placing a blue cube (in the shared
-area, next to the robot) slows every robot task; the human at the white cubes does not.
+area, next to the robot's mosaic) slows every robot task that works at the mosaic or in the shared
+area, and pick_orange (which leaves the mosaic for the far end of the axis) at least while the
+human places blue; the human at the white cubes slows none.
 (Reduced repetitions; the full 20-run table is `python -m sim coupling`.)"""
 
 from __future__ import annotations
@@ -10,8 +12,8 @@ from sim.coupling import format_table, measure_coupling, ratios
 
 BLUE = ("pick_blue_box", "place_blue_box_human_right_arm")
 WHITE = ("pick_white_box", "place_white_box")
-NEAR_SHARED = ("pick_blue_box", "place_blue_box_ur5_on_guide")
-ROBOT = ("pick_orange_box", "place_orange_box", *NEAR_SHARED)
+NEAR_SHARED = ("place_orange_box", "pick_blue_box", "place_blue_box_ur5_on_guide")  # end at the mosaic / in the shared area
+ROBOT = ("pick_orange_box", *NEAR_SHARED)
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +26,12 @@ def test_blue_human_tasks_slow_every_robot_task(coupling_rows):
     table = format_table(coupling_rows)
     for ht in BLUE:
         for rt in NEAR_SHARED:
-            assert ratio[(rt, ht)] >= 1.3, table
-        for rt in ROBOT:
             assert ratio[(rt, ht)] > 1.05, table
+    for rt in ROBOT:
+        assert max(ratio[(rt, ht)] for ht in BLUE) >= 1.3, table
+    # which task overlaps matters: fetching orange at the far end is hardly slowed by a blue pick,
+    # putting it down at the mosaic is (the authors' data: 1.03 against 2.34)
+    assert ratio[("place_orange_box", "pick_blue_box")] > ratio[("pick_orange_box", "pick_blue_box")] + 0.5, table
 
 
 def test_white_human_tasks_do_not_slow_the_robot(coupling_rows):

@@ -20,17 +20,23 @@ def _robot_over_blue(cell):
 def test_zone_red_orange_green_from_hand_position(cell):
     s = cell.config.safety
     tcp = _robot_over_blue(cell)
+    # Hand about 0.7 m away along the table: orange area.
+    assert cell.pose_human((tcp[0] - 0.7, tcp[1] - 0.2, tcp[2])) == ZONE_ORANGE
+    assert s.red_distance <= cell.min_distance() < s.orange_distance
+    assert cell.speed_scale == pytest.approx(s.orange_scale)
     # Hand 15 cm to the human's side of the TCP: inside the red area.
     assert cell.pose_human((tcp[0] - 0.15, tcp[1] - 0.1, tcp[2])) == ZONE_RED
     assert cell.min_distance() < s.red_distance
     assert cell.speed_scale == 0.0
-    # Hand about 0.7 m away along the table: orange area.
-    assert cell.pose_human((tcp[0] - 0.7, tcp[1] - 0.2, tcp[2])) == ZONE_ORANGE
-    assert s.red_distance <= cell.min_distance() < s.orange_distance
-    assert cell.speed_scale == pytest.approx(0.5)
-    # Human back at the white cubes: far away, nominal speed.
+    # Human back at the white cubes: far away; nominal speed once the restart delay has passed.
     assert cell.pose_human((0.3, -0.1, 0.85)) == ZONE_GREEN
     assert cell.min_distance() >= s.orange_distance
+    assert s.resume_delay > 0 and cell.speed_scale == 0.0
+    cell.set_idle(cell.robot_name)
+    cell.set_idle(cell.human_name)
+    cell.advance_until_event(max_sim_time=s.resume_delay - 0.05)
+    assert cell.speed_scale == 0.0
+    cell.advance_until_event(max_sim_time=0.1)
     assert cell.speed_scale == 1.0
 
 
@@ -61,12 +67,13 @@ def test_robot_stops_in_red_and_resumes(cell, finish):
     cell.pose_human((0.3, -0.1, 0.85))  # the human withdraws
     ev = finish(cell, handle)
     assert ev.outcome == 1
-    assert ev.duration >= 3.0 + 2.0
+    assert ev.duration >= 3.0 + cell.config.safety.resume_delay + 2.0
 
 
-def test_orange_zone_halves_progress(cell):
-    """In the orange area the robot advances along its trajectory at half speed: after planning
-    plus 2T seconds it is where it is after planning plus T seconds at nominal speed."""
+def test_orange_zone_scales_progress(cell):
+    """In the orange area the robot advances along its trajectory at `orange_scale` of its speed:
+    after planning plus T/scale seconds it is where it is after planning plus T seconds at nominal
+    speed."""
     def joints_after(hand, moving_time):
         cell.reset(seed=0)
         _robot_over_blue(cell)
@@ -82,7 +89,7 @@ def test_orange_zone_halves_progress(cell):
 
     q_start = np.array(cell.robot_ik(np.array(cell.state()["cubes"]["blue_6"]["position"]) + [0, 0, 0.13]))
     q_green, z_green = joints_after((0.3, -0.1, 0.85), 0.5)
-    q_orange, z_orange = joints_after((1.05, -0.2, 0.95), 1.0)
+    q_orange, z_orange = joints_after((1.05, -0.2, 0.95), 0.5 / cell.config.safety.orange_scale)
     assert z_green == {ZONE_GREEN} and z_orange == {ZONE_ORANGE}
     moved = np.linalg.norm(q_green - q_start)
     assert moved > 0.02
@@ -122,9 +129,9 @@ def test_optional_human_caution_slows_the_human_near_the_robot():
                         cell.set_idle(cell.robot_name)
             return hh.event.duration
 
-    default = human_pick_blue({})
-    assert human_pick_blue({"red": 1.0, "orange": 1.0}) == default
-    assert human_pick_blue({"red": 0.5, "orange": 0.7}) > default + 0.3
+    ignoring = human_pick_blue({"red": 1.0, "orange": 1.0})
+    assert human_pick_blue({"red": 0.5, "orange": 0.7}) > ignoring + 0.3
+    assert human_pick_blue({}) > human_pick_blue({"red": 0.5, "orange": 0.7})  # the packaged 0.15 / 0.5
 
 
 def test_culled_distance_equals_exhaustive_query(cell):
