@@ -54,7 +54,9 @@ def test_mosaic_plan_in_the_simulated_cell_without_time_leaks(simcell):
             gap = by_id[nxt["id"]]["t_start"] - by_id[prev["id"]]["t_end"]
             assert abs(gap) < 1e-6, (agent, prev["id"], nxt["id"], gap)
     durations = [d["t_end"] - d["t_start"] for d in docs]
-    assert 2.0 < min(durations) and max(durations) < 20.0
+    # Plausible task times: none instant, none anywhere near the 120 s task timeout (a robot task
+    # the human's blue work holds in protective stops takes 20-30 s in this cell).
+    assert 2.0 < min(durations) and max(durations) < 60.0
 
 
 def test_the_cell_renders_on_demand(simcell):
