@@ -1019,7 +1019,7 @@ class Cell:
             return
         s = self.config.safety
         d = self._query_distance(s.orange_distance)
-        was_red = self._zone == ZONE_RED if hasattr(self, "_zone") else False
+        was_red = self._zone == ZONE_RED
         if d < s.red_distance:
             self._zone, self._scale = ZONE_RED, 0.0
         elif d < s.orange_distance:

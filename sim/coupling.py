@@ -117,10 +117,13 @@ def measure_one(cell: Cell, robot_task: str, human_task: str | None) -> tuple[fl
         else:
             cell.set_idle(human)
 
-    while not handle.done:
-        for ev in cell.advance_until_event():
-            if ev.agent == human:
-                human_goes_on(ev)
+    def run_until_done(h) -> None:  # the human goes on meanwhile
+        while not h.done:
+            for e in cell.advance_until_event():
+                if e.agent == human:
+                    human_goes_on(e)
+
+    run_until_done(handle)
     ev = handle.event
     if ev.outcome != 1:
         raise RuntimeError(f"{robot_task} failed during the coupling measurement: {ev.reason}")
@@ -128,10 +131,7 @@ def measure_one(cell: Cell, robot_task: str, human_task: str | None) -> tuple[fl
         return ev.duration, None, 0.0
     # Let the human task finish too (the robot now idle), for its duration.
     cell.set_idle(robot)
-    while not human_handle.done:
-        for hev in cell.advance_until_event():
-            if hev.agent == human:
-                human_goes_on(hev)
+    run_until_done(human_handle)
     h = human_handle.event
     overlap = max(0.0, min(ev.t_end, h.t_end) - max(ev.t_start, h.t_start))
     return ev.duration, h.duration, overlap / ev.duration if ev.duration > 0 else 0.0

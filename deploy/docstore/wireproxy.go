@@ -87,12 +87,6 @@ func (m *wireMessage) msgFlags() uint32 {
 	return binary.LittleEndian.Uint32(m.raw[headerLen : headerLen+4])
 }
 
-// commandName is the first key of the OP_MSG body section ("" if none).
-func (m *wireMessage) commandName() string {
-	name, _ := m.command()
-	return name
-}
-
 // command returns the first key of the OP_MSG body section and, when its value
 // is a string, that value: the collection a command such as insert or update
 // works on. Both are "" when the message has no readable body.
@@ -168,8 +162,6 @@ func (m *wireMessage) lockKey() string {
 
 // exclusiveLock is the lock key of writes that run with no other write.
 const exclusiveLock = "\x00all"
-
-func (m *wireMessage) isWrite() bool { return m.lockKey() != "" }
 
 // wireProxy accepts clients on a TCP listener and relays each connection to
 // a fresh upstream connection made by dial.

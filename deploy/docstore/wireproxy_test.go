@@ -96,7 +96,7 @@ func TestCommandNameAndWriteDetection(t *testing.T) {
 		if got, coll := m.command(); got != c.command || coll != "x" {
 			t.Errorf("command = %q on %q, want %q on \"x\"", got, coll, c.command)
 		}
-		if got := m.isWrite(); got != c.write {
+		if got := m.lockKey() != ""; got != c.write {
 			t.Errorf("%s: isWrite = %v, want %v", c.command, got, c.write)
 		}
 		if m.requestID != 7 {
@@ -161,13 +161,13 @@ func (u *fakeUpstream) serve(c net.Conn) {
 			return
 		}
 		counter, max := &u.reads, &u.maxReads
-		if m.isWrite() {
+		if m.lockKey() != "" {
 			counter, max = &u.writes, &u.maxWrites
 		}
 		n := counter.Add(1)
 		raiseMax(max, n)
 		excl := m.lockKey() == exclusiveLock
-		if m.isWrite() && (u.exclusive.Load() || (excl && n > 1)) {
+		if m.lockKey() != "" && (u.exclusive.Load() || (excl && n > 1)) {
 			u.overlaps.Add(1)
 		}
 		if excl {
@@ -197,10 +197,16 @@ func startProxy(t *testing.T, upstream string) (*wireProxy, string) {
 	return p, ln.Addr().String()
 }
 
-// roundTrip sends one request and waits for the reply to it.
+// roundTrip sends one request (a command on collection "x") and waits for the reply to it.
 func roundTrip(t *testing.T, c net.Conn, r *bufio.Reader, id int32, command string) {
 	t.Helper()
-	if _, err := c.Write(buildOpMsg(id, 0, 0, command, false)); err != nil {
+	roundTripOn(t, c, r, id, command, "x")
+}
+
+// roundTripOn is roundTrip for a command on the given collection.
+func roundTripOn(t *testing.T, c net.Conn, r *bufio.Reader, id int32, command, collection string) {
+	t.Helper()
+	if _, err := c.Write(buildOpMsgOn(id, 0, 0, command, collection, false)); err != nil {
 		t.Errorf("write: %v", err)
 		return
 	}
@@ -214,12 +220,11 @@ func roundTrip(t *testing.T, c net.Conn, r *bufio.Reader, id int32, command stri
 	}
 }
 
-func TestWritesSerialisedReadsConcurrent(t *testing.T) {
-	up := newFakeUpstream(t, 15*time.Millisecond)
-	_, addr := startProxy(t, up.ln.Addr().String())
-
+// concurrentClients runs body for n clients at once, each on its own connection to addr.
+func concurrentClients(t *testing.T, addr string, n int, body func(client int, c net.Conn, r *bufio.Reader)) {
+	t.Helper()
 	var wg sync.WaitGroup
-	for client := 0; client < 6; client++ {
+	for client := 0; client < n; client++ {
 		wg.Add(1)
 		go func(client int) {
 			defer wg.Done()
@@ -229,14 +234,22 @@ func TestWritesSerialisedReadsConcurrent(t *testing.T) {
 				return
 			}
 			defer c.Close()
-			r := bufio.NewReader(c)
-			for i := 0; i < 4; i++ {
-				roundTrip(t, c, r, int32(client*100+i*2), "update")
-				roundTrip(t, c, r, int32(client*100+i*2+1), "find")
-			}
+			body(client, c, bufio.NewReader(c))
 		}(client)
 	}
 	wg.Wait()
+}
+
+func TestWritesSerialisedReadsConcurrent(t *testing.T) {
+	up := newFakeUpstream(t, 15*time.Millisecond)
+	_, addr := startProxy(t, up.ln.Addr().String())
+
+	concurrentClients(t, addr, 6, func(client int, c net.Conn, r *bufio.Reader) {
+		for i := 0; i < 4; i++ {
+			roundTrip(t, c, r, int32(client*100+i*2), "update")
+			roundTrip(t, c, r, int32(client*100+i*2+1), "find")
+		}
+	})
 	if got := up.maxWrites.Load(); got != 1 {
 		t.Errorf("upstream saw %d writes at once, want 1", got)
 	}
@@ -250,36 +263,16 @@ func TestWritesSerialisedReadsConcurrent(t *testing.T) {
 func TestWriteLockIsPerCollection(t *testing.T) {
 	up := newFakeUpstream(t, 30*time.Millisecond)
 	_, addr := startProxy(t, up.ln.Addr().String())
-	var wg sync.WaitGroup
-	for client, coll := range []string{"task_results", "plan_runs", "plan_runs", "schema"} {
-		command := "update"
+	collections := []string{"task_results", "plan_runs", "plan_runs", "schema"}
+	concurrentClients(t, addr, len(collections), func(client int, c net.Conn, r *bufio.Reader) {
+		command, coll := "update", collections[client]
 		if coll == "schema" {
 			command = "createIndexes"
 		}
-		wg.Add(1)
-		go func(client int, command, coll string) {
-			defer wg.Done()
-			c, err := net.Dial("tcp", addr)
-			if err != nil {
-				t.Error(err)
-				return
-			}
-			defer c.Close()
-			r := bufio.NewReader(c)
-			for i := 0; i < 4; i++ {
-				id := int32(client*100 + i)
-				if _, err := c.Write(buildOpMsgOn(id, 0, 0, command, coll, false)); err != nil {
-					t.Error(err)
-					return
-				}
-				if _, err := readWireMessage(r); err != nil {
-					t.Error(err)
-					return
-				}
-			}
-		}(client, command, coll)
-	}
-	wg.Wait()
+		for i := 0; i < 4; i++ {
+			roundTripOn(t, c, r, int32(client*100+i), command, coll)
+		}
+	})
 	if got := up.maxWrites.Load(); got != 2 {
 		t.Errorf("upstream saw at most %d writes at once, want 2 (one per collection)", got)
 	}

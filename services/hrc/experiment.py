@@ -150,6 +150,10 @@ def durations_table(durations) -> Table:
     return table
 
 
+PAPER_FINDING = ("every robot task has s > 1 while the human picks or places blue (one of the two at least), "
+                 "and s <= 1.05 while the human handles white cubes")
+
+
 def paper_finding(synergies) -> list[str]:
     """The paper's Fig. 5 finding, checked on the robot's matrix: every robot task has s > 1
     while the human works with a blue cube (its pick or its place, at least one: fetching an
@@ -188,8 +192,8 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
              f"- statistics: method `{camp.recompute['method']}`, {camp.recompute['durations']} durations, "
              f"{camp.recompute['synergies']} synergies from {camp.recompute['results']} results", "",
              "## The paper's finding (Fig. 5) on the robot's matrix", "",
-             "Every robot task has s > 1 while the human picks or places blue (one of the two at least), and s ≤ 1.05 while the human "
-             "handles white cubes: " + ("**reproduced**." if not problems else "**not reproduced**: " + "; ".join(problems)),
+             PAPER_FINDING[0].upper() + PAPER_FINDING[1:] + ": "
+             + ("**reproduced**." if not problems else "**not reproduced**: " + "; ".join(problems)),
              ""]
     for agent, other in ((ROBOT, HUMAN), (HUMAN, ROBOT)):
         m = synergy_matrix(camp.synergies, agent, other)

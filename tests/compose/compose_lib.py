@@ -36,6 +36,16 @@ def seconds(duration: str) -> float:
     return sum(float(n) * units[u] for n, u in parts)
 
 
+def assert_bus_healthcheck(health: dict | None, name: str) -> None:
+    """A service's compose healthcheck asks the bus whether that service is alive, with room
+    for `hrc status`'s 1.5 s wait for liveliness replies."""
+    assert health and not health.get("disable"), f"{name}: no healthcheck"
+    text = command_text(health["test"])
+    assert re.search(rf"\bhrc status --expect {re.escape(name)}(\s|$)", text), f"{name}: healthcheck is {text!r}"
+    assert seconds(health["timeout"]) >= 5
+    assert seconds(health["interval"]) >= seconds(health["timeout"])
+
+
 def published(svc: dict) -> list[tuple[str, int, str]]:
     return [(p.get("host_ip", ""), p["target"], p.get("published", "")) for p in svc.get("ports", [])]
 

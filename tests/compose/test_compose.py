@@ -24,7 +24,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
-from compose.compose_lib import command_text, published, run_checker, seconds, service_config_classes
+from compose.compose_lib import assert_bus_healthcheck, command_text, published, run_checker, service_config_classes
 
 from services.hrc.stack import SERVICES, service_argv
 from services.runtime.config import RuntimeConfig
@@ -219,13 +219,7 @@ def test_router_healthcheck_probes_the_listen_port(services):
 
 @pytest.mark.parametrize("name", SERVICES)
 def test_service_healthcheck_asks_the_bus(services, name):
-    health = block(services, name).get("healthcheck")
-    assert health and not health.get("disable"), f"{name}: no healthcheck"
-    text = command_text(health["test"])
-    assert re.search(rf"\bhrc status --expect {re.escape(name)}(\s|$)", text), f"{name}: healthcheck is {text!r}"
-    # `hrc status` waits 1.5 s for liveliness replies; the check needs room for that.
-    assert seconds(health["timeout"]) >= 5
-    assert seconds(health["interval"]) >= seconds(health["timeout"])
+    assert_bus_healthcheck(block(services, name).get("healthcheck"), name)
 
 
 def test_api_healthcheck_also_requires_health_endpoint(services):

@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from harness import REPO, free_port, wait_port
+from support.fuzzing import GARBAGE, WEIRD, mutate
 from support.pipeline import EventLog, import_properties, submit, wait_alive
 from services.runtime import schemas
 from services.runtime.bus import MAX_PAYLOAD, Bus
@@ -32,32 +33,11 @@ KEYS = {
     "executor/render": ("cell_render_request", True),
     "planner/solve": ("planner_solve_request", True),
 }
-WEIRD = [None, True, -1, 1e308, "", "x" * 300, [], {}, [1, "a", None], {"$oid": "zz"}, float("nan")]
-
-
-def mutate(rng: random.Random, msg):
-    msg = json.loads(json.dumps(msg))
-    if not isinstance(msg, dict) or not msg:
-        return rng.choice(WEIRD)
-    key = rng.choice(list(msg))
-    action = rng.randrange(4)
-    if action == 0:
-        del msg[key]
-    elif action == 1:
-        msg[key] = rng.choice(WEIRD)
-    elif action == 2:
-        msg[f"unknown_{rng.randrange(100)}"] = rng.choice(WEIRD)
-    else:
-        msg[key] = mutate(rng, msg[key]) if isinstance(msg[key], dict) else rng.choice(WEIRD)
-    return msg
 
 
 def payloads(rng: random.Random, schema: str, n: int):
-    yield b"not json"
-    yield b"\xff\xfe\x00"
-    yield b"[" * 100_000
+    yield from GARBAGE
     yield b'{"a": "' + b"x" * (2 << 20) + b'"}'
-    yield json.dumps(["wrong", "type"]).encode()
     while n > 0:
         n -= 1
         kind = rng.randrange(3)

@@ -148,22 +148,11 @@ def test_solve_survives_garbage_and_answers_every_query(stack):
     import random
 
     from harness import REPO
+    from support.fuzzing import GARBAGE, mutate
 
     rng = random.Random(7)
     examples = [json.loads(p.read_text()) for p in sorted((REPO / "tests" / "examples").glob("planner_solve_request.*.json"))]
-    weird = [None, True, -1, 1e308, "", "x" * 300, [], {}, [1, "a", None], {"$oid": "zz"}]
-    payloads = [b"not json", b"\xff\xfe\x00", b"[" * 100_000, json.dumps(["wrong"]).encode()]
-    for _ in range(30):
-        msg = json.loads(json.dumps(rng.choice(examples)))
-        key = rng.choice(sorted(msg))
-        action = rng.randrange(3)
-        if action == 0:
-            del msg[key]
-        elif action == 1:
-            msg[key] = rng.choice(weird)
-        else:
-            msg[f"unknown_{rng.randrange(9)}"] = rng.choice(weird)
-        payloads.append(json.dumps(msg).encode())
+    payloads = GARBAGE + [json.dumps(mutate(rng, rng.choice(examples))).encode() for _ in range(30)]
     errors = 0
     for payload in payloads:
         replies = list(stack.bus._session.get(stack.bus.key("planner", "solve"), payload=payload, timeout=30))

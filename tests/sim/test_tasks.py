@@ -3,6 +3,8 @@ the nearest free slot, and the cube bookkeeping right; bad requests get clear er
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 
@@ -159,16 +161,25 @@ def test_timeout_ends_task_with_outcome_0():
         assert cell.state()["free_cubes"]["blue"] == 6
 
 
-def test_grasp_failure_probability():
+@contextmanager
+def _failed_grasp(part: str, task: str):
+    """A cell whose `part` ("robot" or "human") always fails to grasp, after it tried `task`
+    with the other agent idle: (cell, handle, config)."""
     from sim import Cell, load_config
 
     cfg = load_config()
-    cfg = cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"failure_probability": 1.0})})
+    cfg = cfg.model_copy(update={part: getattr(cfg, part).model_copy(update={"failure_probability": 1.0})})
     with Cell(config=cfg, seed=0) as cell:
-        cell.set_idle(cell.human_name)
-        h = cell.start_task(cell.robot_name, "pick_orange_box")
+        agent = cell.robot_name if part == "robot" else cell.human_name
+        cell.set_idle(cell.human_name if part == "robot" else cell.robot_name)
+        h = cell.start_task(agent, task)
         while not h.done:
             cell.advance_until_event()
+        yield cell, h, cfg
+
+
+def test_grasp_failure_probability():
+    with _failed_grasp("robot", "pick_orange_box") as (cell, h, _):
         assert h.event.outcome == 0 and h.event.reason == "grasp failed"
         assert cell.holding(cell.robot_name) is None
         assert cell.state()["cubes"][h.cube]["where"] == "table"
@@ -229,15 +240,7 @@ def test_human_go_home_carries_a_held_cube_to_rest(cell, do_alone):
 
 
 def test_failed_human_grasp_withdraws_the_empty_hand():
-    from sim import Cell, load_config
-
-    cfg = load_config()
-    cfg = cfg.model_copy(update={"human": cfg.human.model_copy(update={"failure_probability": 1.0})})
-    with Cell(config=cfg, seed=0) as cell:
-        cell.set_idle(cell.robot_name)
-        h = cell.start_task(cell.human_name, "pick_blue_box")
-        while not h.done:
-            cell.advance_until_event()
+    with _failed_grasp("human", "pick_blue_box") as (cell, h, cfg):
         assert h.event.outcome == 0 and h.event.reason == "grasp failed"
         assert cell.holding(cell.human_name) is None
         assert _hand(cell) == pytest.approx(np.array(cfg.human.rest_hand), abs=1e-6)
