@@ -4,7 +4,8 @@ Starts a router, the docstore, the dispatcher, the task manager and the scripted
 (duration 0), runs plans of chained robot tasks one after the other (by default 40 plans of
 25 tasks, the size of the mosaic plan), and prints p50/p99 of the time between consecutive
 events of a run from its start on (request -> task manager -> executor -> result stored ->
-feedback -> dispatcher -> next request), tasks per second, and the plan submission time.
+feedback -> dispatcher -> next request), the executor's wait between tasks (from the stored
+timestamps), tasks per second, and the plan submission time.
 
     .venv/bin/python bench/bench_dispatch.py [--plans 40] [--plan-size 25]
 """
@@ -63,11 +64,22 @@ def main() -> None:
                 n_tasks += len(stamps) - 1
             total = time.perf_counter() - t_all
             gaps = np.array(gaps)
-            stored = sum(store.count("task_results", {"recipe": f"bench-{p}"}) for p in range(args.plans))
-            assert n_tasks == stored == args.plans * args.plan_size, (n_tasks, stored)
+            recipes = [f"bench-{p}" for p in range(args.plans)]
+            docs = store.find("task_results", {"recipe": {"$in": recipes}},
+                              projection={"_id": 0, "recipe": 1, "task_id": 1, "t_start": 1, "t_end": 1})
+            stored = len({(d["recipe"], d["task_id"]) for d in docs})
+            assert n_tasks == stored == len(docs) == args.plans * args.plan_size, (n_tasks, stored, len(docs))
+            # The executor's view (its clock, stored with each result): from its result to its next
+            # goal, i.e. the same overhead without the executor's own work and without this observer.
+            idle = []
+            for r in recipes:
+                run = sorted((d for d in docs if d["recipe"] == r), key=lambda d: int(d["task_id"][1:]))
+                idle.extend((b["t_start"] - a["t_end"]) * 1000 for a, b in zip(run, run[1:]))
             print(f"plans: {args.plans} x {args.plan_size} tasks, results stored: {stored}")
             print(f"per-task dispatch overhead: p50 {np.percentile(gaps, 50):.2f} ms, p99 {np.percentile(gaps, 99):.2f} ms, "
                   f"max {gaps.max():.2f} ms")
+            print(f"  the executor's wait between tasks (its result -> its next goal): "
+                  f"p50 {np.percentile(idle, 50):.2f} ms, p99 {np.percentile(idle, 99):.2f} ms")
             print(f"throughput: {n_tasks / total:.0f} tasks/s ({total:.2f} s in all, plan submission included)")
             print(f"plan submission (checked against the task properties, stored): p50 "
                   f"{np.percentile(accepted[1:], 50):.1f} ms")

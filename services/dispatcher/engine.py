@@ -282,8 +282,13 @@ class Dispatcher:
         return (p.get("on_failure", self.cfg.dispatcher_on_failure), p.get("retries", self.cfg.dispatcher_retries),
                 p.get("task_timeout", self.cfg.dispatcher_task_timeout))
 
-    def _advance(self, run: Run) -> None:
+    def _advance(self, run: Run, finished: str | None = None) -> None:
+        """Send each agent its next task if its predecessors are done. `finished`: the task
+        whose end led here; its event goes out after the requests it released (the cell waits
+        for those, observers can wait) and before the run's own end."""
         if run.status != "running":
+            if finished is not None:
+                self._event(run, "task_finished", finished)
             return
         for agent, ids in run.order.items():
             nxt = next((i for i in ids if run.tasks[i]["status"] not in DONE), None)
@@ -298,6 +303,8 @@ class Dispatcher:
                 self.bus.publish(self.bus.key("agent", agent, "idle"),
                                  {"agent": agent, "recipe": run.recipe, "reason": "done" if nxt is None else "waiting",
                                   "t": clock.now()})
+        if finished is not None:
+            self._event(run, "task_finished", finished)
         if all(ts["status"] in DONE for ts in run.tasks.values()):
             self._end(run, "finished")
 
@@ -376,8 +383,7 @@ class Dispatcher:
         ts.update(t_start=fb.get("t_start"), t_end=fb.get("t_end"))
         if fb["status"] == "finished" and fb.get("outcome", 1) == 1:
             ts["status"] = "finished"
-            self._event(run, "task_finished", tid)
-            self._advance(run)
+            self._advance(run, finished=tid)
             self._save(run)
         else:
             self._failed(run, tid, fb.get("reason") or "task failed")

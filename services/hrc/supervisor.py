@@ -22,7 +22,9 @@ log = logging.getLogger("supervisor")
 FIRST_BACKOFF = 0.2   # s; a killed service is back well within 5 s
 MAX_BACKOFF = 5.0
 STABLE_AFTER = 10.0   # s of uptime after which the backoff resets
-STOP_GRACE = 3.5      # s between SIGTERM and SIGKILL; the whole stop stays under 5 s
+# s between SIGTERM and SIGKILL, services then router and docstore: the whole stop stays under 5 s
+SERVICE_STOP_GRACE = 3.0
+INFRA_STOP_GRACE = 1.5
 
 
 @dataclass
@@ -121,26 +123,34 @@ class Supervisor:
 
     def stop(self) -> None:
         self._stopping = True
-        alive = [ch.proc for ch in reversed(self.children) if ch.proc and ch.proc.poll() is None]
-        for p in alive:
+        # Services first, while the router and the docstore they hand their last state to are
+        # still there (stopped together, a dispatcher's last plan-run write waited for a
+        # docstore already gone, past the grace); then the infrastructure.
+        for infra, grace in ((False, SERVICE_STOP_GRACE), (True, INFRA_STOP_GRACE)):
+            self._stop_children([ch for ch in reversed(self.children) if ch.component.infra == infra], grace)
+        if self.state_file:
+            self.state_file.unlink(missing_ok=True)
+        log.info("stopped", extra={"children": len(self.children)})
+
+    @staticmethod
+    def _stop_children(children: list[Child], grace: float) -> None:
+        alive = [(ch.component.name, ch.proc) for ch in children if ch.proc and ch.proc.poll() is None]
+        for _, p in alive:
             try:
                 os.killpg(p.pid, signal.SIGTERM)
             except ProcessLookupError:
                 pass
-        deadline = time.monotonic() + STOP_GRACE
-        for p in alive:
+        deadline = time.monotonic() + grace
+        for _, p in alive:
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
-        for p in alive:
+        for name, p in alive:
             if p.poll() is None:
-                log.warning("killed after grace", extra={"pid": p.pid})
+                log.warning("killed after grace", extra={"component": name, "pid": p.pid})
             try:
                 os.killpg(p.pid, signal.SIGKILL)  # also reaps grandchildren left in the group
             except ProcessLookupError:
                 pass
             p.wait()
-        if self.state_file:
-            self.state_file.unlink(missing_ok=True)
-        log.info("stopped", extra={"children": len(alive)})

@@ -13,6 +13,7 @@ from typing import Any, Iterable
 
 import pymongo
 from pymongo import ASCENDING, errors
+from pymongo.write_concern import WriteConcern
 
 from .config import RuntimeConfig
 
@@ -40,6 +41,10 @@ SECONDARY_INDEXES: dict[str, list[tuple[str, ...]]] = {
 StoreUnavailable = errors.ConnectionFailure
 # A document whose natural key is taken already.
 Duplicate = errors.DuplicateKeyError
+# For writes acknowledged to someone as kept (results, accepted plan runs): MongoDB's default
+# acknowledges a write before its journal is on disk (up to 100 ms later), so a power cut could
+# lose it. The embedded docstore commits every write to disk anyway and accepts the option.
+JOURNALED = WriteConcern(j=True)
 
 
 def result_key(doc: dict[str, Any]) -> str:
@@ -54,7 +59,7 @@ def result_key(doc: dict[str, Any]) -> str:
 
 
 class Store:
-    def __init__(self, cfg: RuntimeConfig, timeout_ms: int = 3000):
+    def __init__(self, cfg: RuntimeConfig, timeout_ms: int = 3000, **client_options: Any):
         self.cfg = cfg
         self.client: pymongo.MongoClient = pymongo.MongoClient(
             cfg.mongo_url,
@@ -63,6 +68,7 @@ class Store:
             socketTimeoutMS=max(timeout_ms, 10000),
             tz_aware=True,
             appname="coworkcell",
+            **client_options,
         )
         self.db = self.client[cfg.mongo_db]
 
@@ -112,10 +118,11 @@ class Store:
         keys = [d["idempotency_key"] for d in batch]
         rejected: set[int] = set()
         try:
+            results = self.db.get_collection(TASK_RESULTS, write_concern=JOURNALED)
             if len(batch) == 1:  # the task manager's case: cheaper than a bulk of one
-                self.db[TASK_RESULTS].insert_one(batch[0])
+                results.insert_one(batch[0])
             else:
-                self.db[TASK_RESULTS].insert_many(batch, ordered=False)
+                results.insert_many(batch, ordered=False)
         except errors.DuplicateKeyError:
             rejected = {0}
         except errors.BulkWriteError as exc:
@@ -139,11 +146,11 @@ class Store:
 
     def insert_new(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> Any:
         """Insert a document whose natural key must be new (the unique index decides, raising
-        Duplicate); returns its _id. Cheaper than upsert, which the embedded docstore runs
-        as a scan of the collection."""
+        Duplicate); returns its _id, once it is in the journal. Cheaper than upsert, which the
+        embedded docstore runs as a scan of the collection."""
         body = {k: v for k, v in doc.items() if k != "_id"}
         body["cell"] = cell or self.cfg.cell
-        return self.db[collection].insert_one(body).inserted_id
+        return self.db.get_collection(collection, write_concern=JOURNALED).insert_one(body).inserted_id
 
     def replace_by_id(self, collection: str, _id: Any, doc: dict[str, Any], cell: str | None = None) -> None:
         """Replace (or re-create) the document with this _id: the embedded docstore filters on

@@ -159,10 +159,10 @@ class TaskManager:
             goal["duration_planned"] = req["t_end_planned"] - req["t_start_planned"]
         entry = {"request": req, "goal": goal}
         with self._lock:
-            self.pending[gid] = entry
-            self._save_journal()
+            self.pending[gid] = entry  # before the goal goes out: its result may come back at once
         self._send_goal(entry)
         self._publish_feedback(self._started(req))
+        self._save_journal()  # after the messages, so the journal thread does not compete with them
 
     def _stored_result(self, gid: str) -> dict[str, Any] | None:
         try:
@@ -204,8 +204,8 @@ class TaskManager:
         with self._lock:
             self.pending.pop(gid, None)
             self._remember(gid, fb)
-            self._save_journal()
         self._publish_feedback(fb)
+        self._save_journal()
         if new:  # the statistics hear of it after the dispatcher, which waits for it
             self._announce(doc)
 

@@ -112,3 +112,28 @@ def test_service_waiting_for_its_router_stops_at_once_on_sigterm(tmp_path):
             p.kill()
         p.communicate()
     assert code == 0 and took < 1.5, (code, took)
+
+
+def test_stop_ends_the_services_before_their_router_and_docstore(tmp_path):
+    """A service's last write at SIGTERM (the dispatcher's plan-run state) must still find its
+    store: the supervisor stops the services first, the infrastructure after them."""
+    from services.hrc.stack import Component
+    from services.hrc.supervisor import Supervisor
+
+    port, order = free_port(), tmp_path / "order.txt"
+    infra = ("import signal, socket, sys, time\n"
+             "s = socket.socket(); s.bind(('127.0.0.1', int(sys.argv[1]))); s.listen()\n"
+             "def stop(*_):\n    open(sys.argv[2], 'a').write('infra stopping\\n'); sys.exit(0)\n"
+             "signal.signal(signal.SIGTERM, stop)\nwhile True: time.sleep(1)\n")
+    service = ("import signal, sys, time\n"
+               "def stop(*_):\n    time.sleep(0.5); open(sys.argv[1], 'a').write('service stopped\\n'); sys.exit(0)\n"
+               "signal.signal(signal.SIGTERM, stop)\nwhile True: time.sleep(1)\n")
+    sup = Supervisor([Component("store", [sys.executable, "-c", infra, str(port), str(order)], infra=True,
+                                port=("127.0.0.1", port)),
+                      Component("service", [sys.executable, "-c", service, str(order)])], tmp_path / "logs")
+    sup.start()
+    time.sleep(1.0)  # the service has its SIGTERM handler
+    t0 = time.monotonic()
+    sup.stop()
+    assert order.read_text().splitlines() == ["service stopped", "infra stopping"]
+    assert time.monotonic() - t0 < 5

@@ -54,10 +54,11 @@ def setup(cfg: RuntimeConfig, bus):
                 return
             seconds = float(durations.get(goal["name"], default)) * scale
             t_start = clock.now()
-            timer = threading.Timer(seconds, finish, (agent, goal, t_start))
+            # A zero-duration goal ends at once on this thread: no timer thread per goal.
+            timer = threading.Timer(seconds, finish, (agent, goal, t_start)) if seconds > 0 else None
             running[gid] = (timer, t_start)
-        if seconds <= 0:
-            finish(agent, goal, t_start)  # at once, on this thread: no timer thread per goal
+        if timer is None:
+            finish(agent, goal, t_start)
         else:
             timer.start()
 
@@ -66,7 +67,8 @@ def setup(cfg: RuntimeConfig, bus):
             entry = running.get(msg["goal_id"])
         if entry is not None:
             timer, t_start = entry
-            timer.cancel()
+            if timer is not None:
+                timer.cancel()
             finish(agent, {"goal_id": msg["goal_id"], "name": ""}, t_start, 0, msg.get("reason", "cancelled"))
 
     for agent in agents:
