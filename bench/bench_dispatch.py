@@ -71,10 +71,10 @@ def main() -> None:
             assert n_tasks == stored == len(docs) == args.plans * args.plan_size, (n_tasks, stored, len(docs))
             # The executor's view (its clock, stored with each result): from its result to its next
             # goal, i.e. the same overhead without the executor's own work and without this observer.
-            idle = []
-            for r in recipes:
-                run = sorted((d for d in docs if d["recipe"] == r), key=lambda d: int(d["task_id"][1:]))
-                idle.extend((b["t_start"] - a["t_end"]) * 1000 for a, b in zip(run, run[1:]))
+            runs: dict[str, list[dict]] = {}
+            for d in sorted(docs, key=lambda d: int(d["task_id"][1:])):
+                runs.setdefault(d["recipe"], []).append(d)
+            idle = [(b["t_start"] - a["t_end"]) * 1000 for run in runs.values() for a, b in zip(run, run[1:])]
             print(f"plans: {args.plans} x {args.plan_size} tasks, results stored: {stored}")
             print(f"per-task dispatch overhead: p50 {np.percentile(gaps, 50):.2f} ms, p99 {np.percentile(gaps, 99):.2f} ms, "
                   f"max {gaps.max():.2f} ms")

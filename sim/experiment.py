@@ -4,17 +4,14 @@ Each plan gives the robot four orange and two blue pick/place pairs and the huma
 two blue pairs, each in a random order (a place always right after its pick); both agents start
 together and run their lists back to back (`sim.plan.run_plan`). Every task execution becomes a
 task result (recipe = the plan run), and the project's statistics library fits durations and
-synergies from all of them. The check is the paper's Fig. 5 claim as it holds in this layout:
-every robot task stretches (s > 1) while the human works with a blue cube (the pick or the place,
-at least one of them), and does not (s <= 1.05) while the human handles white cubes. Not "both":
-the robot's orange stock is at the far end of its axis, so while the human picks blue a
-pick_orange (which leaves the mosaic for the far end) is barely slowed, as in the authors' data
-(s = 1.03), and the paper's least-squares fit puts such harmless pairs slightly below 1.
+synergies from all of them. The check is the paper's Fig. 5 claim as it holds in this layout
+(`services.statistics.fig5`).
 
 Run: `python -m sim experiment-check [--plans 20] [--seed 0] [--method paper]`. With 10 plans the
 rarest pairs (a robot blue task overlapping a human blue task: 3-8 overlaps) are estimated too
-loosely for the check to pass on every seed (8 of seeds 0-9); with 20 plans it passed on every
-seed tried (0-29)."""
+loosely for the check to pass on every seed; with 20 plans it passes for seeds 0 and 2-5 and fails
+for seed 1 (pick_orange_box while the human places white: s = 1.063, fit noise: measured directly,
+that pair is x1.00)."""
 
 from __future__ import annotations
 
@@ -34,10 +31,9 @@ HUMAN_PAIRS = {"white": ("pick_white_box", "place_white_box"),
                "blue": ("pick_blue_box", "place_blue_box_{human}")}
 ROBOT_SPLIT = {"orange": 4, "blue": 2}  # cubes per colour the robot moves in one plan
 HUMAN_SPLIT = {"white": 4, "blue": 2}
-# The claim: (robot rows) x (human columns where s must exceed 1 / stay at most WHITE_LIMIT).
+# The human's columns of the claim (services.statistics.fig5): blue slows the robot, white not.
 SLOWING = ("pick_blue_box", "place_blue_box_{human}")
 NOT_SLOWING = ("pick_white_box", "place_white_box")
-WHITE_LIMIT = 1.05
 
 
 def _expand(pairs: dict[str, tuple[str, str]], split: dict[str, int], rng: np.random.Generator,
@@ -99,7 +95,7 @@ class ExperimentReport:
 def experiment_check(plans: int = 20, seed: int = 0, method: str = "paper",
                      config_path: str | Path | None = None) -> ExperimentReport:
     """Run the random-plan experiment, fit synergies and check the paper's Fig. 5 claim."""
-    from services.statistics import fit, synergy_matrix
+    from services.statistics import fig5_violations, fit, synergy_matrix
 
     cfg = load_config(config_path)
     robot, human = cfg.robot.name, cfg.human.name
@@ -115,20 +111,7 @@ def experiment_check(plans: int = 20, seed: int = 0, method: str = "paper",
     if failed:
         failures.append(f"{len(failed)} task executions failed, e.g. {failed[0]['agent']} {failed[0]['name']} "
                         f"in {failed[0]['recipe']} ({failed[0]['reason']})")
-    slowing_tasks = [t.format(**names) for t in SLOWING]
-    for i, rt in enumerate(rm["rows"]):
-        blue = {}
-        for j, ht in enumerate(rm["cols"]):
-            s = rm["synergy"][i][j]
-            if s is None:
-                failures.append(f"no synergy for robot {rt} while the human does {ht} (never concurrent)")
-            elif ht in slowing_tasks:
-                blue[ht] = s
-            elif not s <= WHITE_LIMIT:
-                failures.append(f"robot {rt} while the human does {ht}: s = {s:.3f}, expected <= {WHITE_LIMIT}")
-        if blue and not max(blue.values()) > 1.0:
-            failures.append(f"robot {rt} while the human handles blue: s = "
-                            + ", ".join(f"{s:.3f} ({ht})" for ht, s in blue.items()) + ", expected one > 1")
+    failures += fig5_violations(rm)
     return ExperimentReport(plans, method, robot, human, results, res.task_durations, res.task_synergies,
                             rm, hm, failures)
 
@@ -156,6 +139,8 @@ def format_matrix(m: dict[str, Any]) -> str:
 
 
 def format_report(rep: ExperimentReport) -> str:
+    from services.statistics import FIG5_FINDING
+
     durs = {(d["agent"], d["name"]): d for d in rep.task_durations}
     n_failed = sum(1 for d in rep.results if d["outcome"] != 1)
     lines = [f"{rep.plans} random plans, {len(rep.results)} task executions ({n_failed} failed), "
@@ -166,8 +151,7 @@ def format_report(rep: ExperimentReport) -> str:
                      f"(n={d['counter']})")
     lines += ["", format_matrix(rep.robot_matrix), "", format_matrix(rep.human_matrix), ""]
     if rep.passed:
-        lines.append(f"check passed: every robot task has s > 1 while the human picks or places blue (one of "
-                     f"them at least) and s <= {WHITE_LIMIT} while the human handles white cubes")
+        lines.append(f"check passed: {FIG5_FINDING}")
     else:
         lines.append("check FAILED:")
         lines += [f"  {f}" for f in rep.failures]

@@ -160,14 +160,15 @@ func (u *fakeUpstream) serve(c net.Conn) {
 		if err != nil {
 			return
 		}
+		key := m.lockKey()
 		counter, max := &u.reads, &u.maxReads
-		if m.lockKey() != "" {
+		if key != "" {
 			counter, max = &u.writes, &u.maxWrites
 		}
 		n := counter.Add(1)
 		raiseMax(max, n)
-		excl := m.lockKey() == exclusiveLock
-		if m.lockKey() != "" && (u.exclusive.Load() || (excl && n > 1)) {
+		excl := key == exclusiveLock
+		if key != "" && (u.exclusive.Load() || (excl && n > 1)) {
 			u.overlaps.Add(1)
 		}
 		if excl {

@@ -283,13 +283,17 @@ class Dispatcher:
                 p.get("task_timeout", self.cfg.dispatcher_task_timeout))
 
     def _advance(self, run: Run, finished: str | None = None) -> None:
-        """Send each agent its next task if its predecessors are done. `finished`: the task
-        whose end led here; its event goes out after the requests it released (the cell waits
-        for those, observers can wait) and before the run's own end."""
-        if run.status != "running":
-            if finished is not None:
-                self._event(run, "task_finished", finished)
-            return
+        """Send each agent its next task if its predecessors are done, and end the run when all
+        are. `finished`: the task whose end led here; its event goes out after the requests it
+        released (the cell waits for those, observers can wait) and before the run's own end."""
+        if run.status == "running":
+            self._dispatch_ready(run)
+        if finished is not None:
+            self._event(run, "task_finished", finished)
+        if run.status == "running" and all(ts["status"] in DONE for ts in run.tasks.values()):
+            self._end(run, "finished")
+
+    def _dispatch_ready(self, run: Run) -> None:
         for agent, ids in run.order.items():
             nxt = next((i for i in ids if run.tasks[i]["status"] not in DONE), None)
             if nxt is not None and run.tasks[nxt]["status"] == "running":
@@ -303,10 +307,6 @@ class Dispatcher:
                 self.bus.publish(self.bus.key("agent", agent, "idle"),
                                  {"agent": agent, "recipe": run.recipe, "reason": "done" if nxt is None else "waiting",
                                   "t": clock.now()})
-        if finished is not None:
-            self._event(run, "task_finished", finished)
-        if all(ts["status"] in DONE for ts in run.tasks.values()):
-            self._end(run, "finished")
 
     def _dispatch(self, run: Run, tid: str) -> None:
         ts = run.tasks[tid]

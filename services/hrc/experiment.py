@@ -150,30 +150,11 @@ def durations_table(durations) -> Table:
     return table
 
 
-PAPER_FINDING = ("every robot task has s > 1 while the human picks or places blue (one of the two at least), "
-                 "and s <= 1.05 while the human handles white cubes")
+def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp: Campaign, plans: int,
+                  seed: int) -> list[str]:
+    """Collections, charts and report.md in `out`; returns the Fig. 5 violations it reports."""
+    from services.statistics import FIG5_FINDING, fig5_violations
 
-
-def paper_finding(synergies) -> list[str]:
-    """The paper's Fig. 5 finding, checked on the robot's matrix: every robot task has s > 1
-    while the human works with a blue cube (its pick or its place, at least one: fetching an
-    orange cube at the far end of the axis is barely slowed by a blue pick, as in the authors'
-    data), and s <= 1.05 while the human handles white cubes. Returns the violations (the same
-    rule as `python -m sim experiment-check`)."""
-    m = synergy_matrix(synergies, ROBOT, HUMAN)
-    problems = []
-    for r, values in zip(m["rows"], m["synergy"]):
-        blue = {c: s for c, s in zip(m["cols"], values) if "blue" in c}
-        if not any(s is not None and s > 1 for s in blue.values()):
-            problems.append(f"{r} while the human handles blue: s = "
-                            + ", ".join(f"{s} ({c})" for c, s in blue.items()) + ", none > 1")
-        for c, s in zip(m["cols"], values):
-            if "white" in c and s is not None and s > 1.05:
-                problems.append(f"{r} while the human does {c}: s = {s:.3f} > 1.05")
-    return problems
-
-
-def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp: Campaign, plans: int, seed: int) -> None:
     from .exchange import export_cell
 
     out.mkdir(parents=True, exist_ok=True)
@@ -185,14 +166,14 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
     for name, req in charts.items():
         reply = bus.request(bus.key("statistics", "chart"), req, timeout=120)
         (out / name).write_bytes(base64.b64decode(reply["data"]))
-    problems = paper_finding(camp.synergies)
+    problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
     lines = [f"# Learning run: {plans} random plans (seed {seed})", "",
              f"- cell `{cfg.cell}`, {len(camp.recipes)} plans, {camp.results} results stored "
              f"(expected {plans * TASKS_PER_PLAN}), campaign {camp.wall:.1f} s wall",
              f"- statistics: method `{camp.recompute['method']}`, {camp.recompute['durations']} durations, "
              f"{camp.recompute['synergies']} synergies from {camp.recompute['results']} results", "",
              "## The paper's finding (Fig. 5) on the robot's matrix", "",
-             PAPER_FINDING[0].upper() + PAPER_FINDING[1:] + ": "
+             FIG5_FINDING[0].upper() + FIG5_FINDING[1:] + ": "
              + ("**reproduced**." if not problems else "**not reproduced**: " + "; ".join(problems)),
              ""]
     for agent, other in ((ROBOT, HUMAN), (HUMAN, ROBOT)):
@@ -209,6 +190,7 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
     lines += ["", "![durations](durations.png)", "", "![synergy bars](synergy_bars.png)", "",
               "![first plan](timeline_first_plan.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
+    return problems
 
 
 # -- `hrc experiment compare`: baseline against synergy plans, executed -------------------------------

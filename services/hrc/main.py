@@ -196,7 +196,9 @@ def _simulated_stack(cfg: RuntimeConfig, console, stop):
 @contextmanager
 def _experiment_stack():
     """What both experiment commands run in: the config, quiet logging, the stop signal, a
-    console and the simulated stack (a new one is stopped at the end)."""
+    console and the simulated stack (a new one is stopped at the end); a failed run ends with
+    one readable line."""
+    from services.runtime.bus import BusError, RemoteError
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
@@ -207,6 +209,12 @@ def _experiment_stack():
     sup = _simulated_stack(cfg, console, stop)
     try:
         yield cfg, console, stop, sup
+    except typer.Exit:  # already said (a click Exit is a RuntimeError too)
+        raise
+    except RemoteError as exc:
+        fail(exc.reason, 1)
+    except (BusError, RuntimeError, ValueError) as exc:
+        fail(str(exc), 1)
     finally:
         if sup:
             sup.stop()
@@ -227,6 +235,7 @@ def experiment_learn(
     """Run random ETFA plans in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
     from services.runtime.store import Store
+    from services.statistics import FIG5_FINDING
 
     from . import experiment as exp
 
@@ -234,26 +243,22 @@ def experiment_learn(
         fail(f"unknown method {method!r}; expected paper, bayes or rate")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        try:
-            with Bus(cfg, "experiment") as bus, Store(cfg) as store:
-                camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method)
-                console.print(exp.durations_table(camp.durations))
-                console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
-                console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
-                exp.write_outputs(out, cfg, bus, store, camp, plans, seed)
-            problems = exp.paper_finding(camp.synergies)
-            console.print(f"{camp.results} results stored for {plans} plans (expected {plans * exp.TASKS_PER_PLAN}); "
-                          f"campaign {camp.wall:.1f} s, total {time.monotonic() - t_start:.1f} s wall")
-            console.print(f"paper finding ({exp.PAPER_FINDING}): "
-                          + ("reproduced" if not problems else "NOT reproduced: " + "; ".join(problems)))
-            console.print(f"report: {out / 'report.md'}")
-            if serve and sup:
-                console.print(f"REST API: http://127.0.0.1:{os.environ.get('HRC_API_PORT', '8000')}/synergy-matrix"
-                              f"?agent={exp.ROBOT}&concurrent_agent={exp.HUMAN}  HMI: "
-                              f"http://127.0.0.1:{os.environ.get('HRC_HMI_PORT', '8080')}/  (Ctrl-C stops)")
-                sup.run(stop)
-        except (RuntimeError, ValueError) as exc:
-            fail(str(exc), 1)
+        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
+            camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method)
+            console.print(exp.durations_table(camp.durations))
+            console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
+            console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
+            problems = exp.write_outputs(out, cfg, bus, store, camp, plans, seed)
+        console.print(f"{camp.results} results stored for {plans} plans (expected {plans * exp.TASKS_PER_PLAN}); "
+                      f"campaign {camp.wall:.1f} s, total {time.monotonic() - t_start:.1f} s wall")
+        console.print(f"paper finding ({FIG5_FINDING}): "
+                      + ("reproduced" if not problems else "NOT reproduced: " + "; ".join(problems)))
+        console.print(f"report: {out / 'report.md'}")
+        if serve and sup:
+            console.print(f"REST API: http://127.0.0.1:{os.environ.get('HRC_API_PORT', '8000')}/synergy-matrix"
+                          f"?agent={exp.ROBOT}&concurrent_agent={exp.HUMAN}  HMI: "
+                          f"http://127.0.0.1:{os.environ.get('HRC_HMI_PORT', '8080')}/  (Ctrl-C stops)")
+            sup.run(stop)
 
 
 @experiment_app.command("compare")
@@ -269,7 +274,7 @@ def experiment_compare(
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
     from services.runtime import store as st
-    from services.runtime.bus import Bus, BusError, RemoteError
+    from services.runtime.bus import Bus
     from services.runtime.config import REPO_ROOT
     from services.runtime.store import Store
 
@@ -282,26 +287,21 @@ def experiment_compare(
         fail(f"cannot read the goal {goal_path}: {exc.strerror or exc}")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        try:
-            with Bus(cfg, "experiment") as bus, Store(cfg) as store:
-                if not store.count(st.TASK_SYNERGIES):
-                    console.print(f"no synergies in the store for cell {cfg.cell}: learning them from {learn_plans} "
-                                  "random plans")
-                    camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console)
-                    console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
-                                  f"from {camp.results} results")
-                cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed)
-            console.print(exp.comparison_table(cmp))
-            console.print(f"synergy / baseline executed makespan: {cmp.executed_ratio:.3f} "
-                          f"(predicted by the evaluator: {cmp.predicted_ratio:.3f}); {runs} runs each, "
-                          f"{cmp.wall:.1f} s of runs, total {time.monotonic() - t_start:.1f} s wall")
-            exp.write_comparison(out, cfg, cmp, runs, REPO_ROOT / "docs" / "plan_comparison.png" if docs else None,
-                                 console)
-            console.print(f"report: {out / 'comparison.md'}, chart: {out / 'plan_comparison.png'}")
-        except RemoteError as exc:
-            fail(f"{exc.reason}", 1)
-        except (BusError, RuntimeError, ValueError) as exc:
-            fail(str(exc), 1)
+        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
+            if not store.count(st.TASK_SYNERGIES):
+                console.print(f"no synergies in the store for cell {cfg.cell}: learning them from {learn_plans} "
+                              "random plans")
+                camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console)
+                console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
+                              f"from {camp.results} results")
+            cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed)
+        console.print(exp.comparison_table(cmp))
+        console.print(f"synergy / baseline executed makespan: {cmp.executed_ratio:.3f} "
+                      f"(predicted by the evaluator: {cmp.predicted_ratio:.3f}); {runs} runs each, "
+                      f"{cmp.wall:.1f} s of runs, total {time.monotonic() - t_start:.1f} s wall")
+        exp.write_comparison(out, cfg, cmp, runs, REPO_ROOT / "docs" / "plan_comparison.png" if docs else None,
+                             console)
+        console.print(f"report: {out / 'comparison.md'}, chart: {out / 'plan_comparison.png'}")
 
 
 @app.command()

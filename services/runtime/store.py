@@ -118,7 +118,7 @@ class Store:
         keys = [d["idempotency_key"] for d in batch]
         rejected: set[int] = set()
         try:
-            results = self.db.get_collection(TASK_RESULTS, write_concern=JOURNALED)
+            results = self._journaled(TASK_RESULTS)
             if len(batch) == 1:  # the task manager's case: cheaper than a bulk of one
                 results.insert_one(batch[0])
             else:
@@ -135,12 +135,17 @@ class Store:
         return inserted, dup
 
     # -- keyed documents: upsert by natural key --------------------------------
+    def _body(self, doc: dict[str, Any], cell: str | None) -> dict[str, Any]:
+        """The document as stored: in its cell, without an _id of its own (the store's is kept)."""
+        return {**{k: v for k, v in doc.items() if k != "_id"}, "cell": cell or self.cfg.cell}
+
+    def _journaled(self, collection: str):
+        return self.db.get_collection(collection, write_concern=JOURNALED)
+
     def upsert(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> bool:
         """Insert or replace by natural key; returns True if a new document was created."""
-        cell = cell or self.cfg.cell
-        body = {k: v for k, v in doc.items() if k != "_id"}
-        body["cell"] = cell
-        flt = {"cell": cell, **{k: body[k] for k in NATURAL_KEYS[collection]}}
+        body = self._body(doc, cell)
+        flt = {"cell": body["cell"], **{k: body[k] for k in NATURAL_KEYS[collection]}}
         res = self.db[collection].replace_one(flt, body, upsert=True)
         return res.upserted_id is not None
 
@@ -148,16 +153,12 @@ class Store:
         """Insert a document whose natural key must be new (the unique index decides, raising
         Duplicate); returns its _id, once it is in the journal. Cheaper than upsert, which the
         embedded docstore runs as a scan of the collection."""
-        body = {k: v for k, v in doc.items() if k != "_id"}
-        body["cell"] = cell or self.cfg.cell
-        return self.db.get_collection(collection, write_concern=JOURNALED).insert_one(body).inserted_id
+        return self._journaled(collection).insert_one(self._body(doc, cell)).inserted_id
 
     def replace_by_id(self, collection: str, _id: Any, doc: dict[str, Any], cell: str | None = None) -> None:
         """Replace (or re-create) the document with this _id: the embedded docstore filters on
         _id far faster than on other fields, which it reads out of every document's JSON."""
-        body = {k: v for k, v in doc.items() if k != "_id"}
-        body["cell"] = cell or self.cfg.cell
-        self.db[collection].replace_one({"_id": _id}, body, upsert=True)
+        self.db[collection].replace_one({"_id": _id}, self._body(doc, cell), upsert=True)
 
     def replace_all(self, collection: str, docs: list[dict[str, Any]], cell: str | None = None,
                     previous: dict[tuple, dict[str, Any]] | None = None) -> dict[tuple, dict[str, Any]]:

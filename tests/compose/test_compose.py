@@ -53,7 +53,6 @@ EXPERIMENT_COMMAND = ["hrc", "experiment", "learn", "--plans", "50", "--exit", "
 # -- loading compose.yaml ------------------------------------------------------------
 
 
-
 def load_compose(env: dict[str, str] = REQUIRED_VARS, profiles: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     """compose.yaml as `docker compose` sees it with exactly `env` (no process env, no .env)."""
     args = ["--file", str(COMPOSE_FILE), "--project-dir", str(REPO), "--no-os-env", "--no-dotenv", "--strict"]
@@ -90,10 +89,6 @@ def block(services: dict, name: str) -> dict:
         pytest.fail(f"compose.yaml has no `{name}` service although SERVICES lists it: "
                     "copy the commented service block in compose.yaml")
     return services[name]
-
-
-
-
 
 
 # -- services follow services.hrc.stack.SERVICES ----------------------------------------
@@ -171,8 +166,6 @@ def test_environment_points_every_service_at_the_stack(services):
         assert common == shared, f"{name}: environment differs from the shared x-hrc-env"
 
 
-
-
 @pytest.mark.parametrize("name", SERVICES)
 def test_environment_is_valid_configuration(services, name):
     env = block(services, name)["environment"]
@@ -240,8 +233,6 @@ def test_restart_policies(experiment_project):
     for name, svc in experiment_project["services"].items():
         expected = "no" if name == "experiment" else "unless-stopped"
         assert svc.get("restart") == expected, f"{name}: restart {svc.get('restart')!r}, expected {expected!r}"
-
-
 
 
 def test_ports(services):

@@ -87,7 +87,6 @@ TEST_ENV = {name: SPECIAL_VALUES.get(name, f"test-{name.lower().replace('_', '-'
 # -- loading -------------------------------------------------------------------------------
 
 
-
 def load(path: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     """A compose file as `docker compose -f <path>` sees it with exactly `env`."""
     env = {k: v for k, v in TEST_ENV.items() if k in required_vars(path)} if env is None else env
@@ -122,14 +121,6 @@ def cell() -> dict:
 def app_services(site_cell, cell) -> dict[str, dict]:
     """Every coworkcell service of one cell, wherever it runs."""
     return {**site_cell["services"], **{k: v for k, v in cell["services"].items() if k != "cell-router"}}
-
-
-
-
-
-
-
-
 
 
 def flag_value(command: list[str], flag: str) -> str:
@@ -205,8 +196,6 @@ def test_environment_points_each_service_at_its_router(app_services, cell_router
     assert env["HRC_MONGO_DB"] == "coworkcell"
     assert env["HRC_DATA_DIR"] == "/var/lib/hrc"
     assert mounts(app_services[name])["/var/lib/hrc"]["type"] == "volume", f"{name}: state not on a volume"
-
-
 
 
 @pytest.mark.parametrize("name", SERVICES)

@@ -1,7 +1,7 @@
 """The paper's experiment in simulation: random plans respecting the agents' domains and
 pick-before-place, executed, synergies fitted by the statistics library, and the Fig. 5 claim
 (every robot task s > 1 while the human picks or places blue, at least one of the two, and
-s <= 1.05 while it handles white; see sim/experiment.py for why not both)"""
+s <= 1.05 while it handles white; services/statistics/fig5.py says why not both)"""
 
 from __future__ import annotations
 
