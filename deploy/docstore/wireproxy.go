@@ -17,6 +17,7 @@ package main
 
 import (
 	"bufio"
+	"context"
 	"encoding/binary"
 	"errors"
 	"fmt"
@@ -27,6 +28,8 @@ import (
 	"sync"
 	"sync/atomic"
 	"time"
+
+	"golang.org/x/sync/semaphore"
 )
 
 const (
@@ -172,29 +175,72 @@ type wireProxy struct {
 	inFlight atomic.Int64 // requests waiting for their reply
 
 	// Write locks, held from a write request to its reply: every data write
-	// holds schema shared and its collection's lock; other writes hold schema.
-	schema sync.RWMutex
+	// holds one unit of schema and its collection's lock; other writes hold all
+	// of schema. Semaphores, not mutexes, so that a request waiting for a lock
+	// gives up when its connection goes away.
+	schema *semaphore.Weighted
 	mu     sync.Mutex
-	locks  map[string]*sync.Mutex // per collection
+	locks  map[string]*semaphore.Weighted // per collection
 	conns  map[*proxyConn]struct{}
 	wg     sync.WaitGroup
 }
+
+// schemaUnits is what a schema write takes of the schema semaphore: more data
+// writes than can ever run at once, each holding one unit.
+const schemaUnits = 1 << 30
 
 func newWireProxy(dial func() (net.Conn, error), logger *slog.Logger) *wireProxy {
 	return &wireProxy{
 		dial:   dial,
 		logger: logger,
-		locks:  map[string]*sync.Mutex{},
+		schema: semaphore.NewWeighted(schemaUnits),
+		locks:  map[string]*semaphore.Weighted{},
 		conns:  map[*proxyConn]struct{}{},
 	}
 }
 
 type proxyConn struct {
 	client, upstream net.Conn
-	closed           chan struct{}          // closed when the pair is torn down
-	release          atomic.Pointer[func()] // frees the write locks this connection holds, if any
-	waitingFor       atomic.Int32           // requestID of the write holding them
-	pending          atomic.Int64           // requests of this connection awaiting reply
+	ctx              context.Context // done when the pair is torn down
+	pending          atomic.Int64    // requests of this connection awaiting reply
+
+	mu sync.Mutex
+	// The write locks this connection holds, by the request they were taken for.
+	// One entry per request, not one slot per connection: a client may send its
+	// next write (to another collection) before the reply to the last has been
+	// relayed, and a single slot then lost the first release, leaving that
+	// collection locked for good.
+	held map[int32]func()
+}
+
+func (pc *proxyConn) hold(requestID int32, release func()) {
+	pc.mu.Lock()
+	defer pc.mu.Unlock()
+	if old, ok := pc.held[requestID]; ok { // a client reusing a request id
+		old()
+	}
+	pc.held[requestID] = release
+}
+
+// releaseFor frees the locks taken for the request a reply answers, if any.
+func (pc *proxyConn) releaseFor(requestID int32) {
+	pc.mu.Lock()
+	release, ok := pc.held[requestID]
+	delete(pc.held, requestID)
+	pc.mu.Unlock()
+	if ok {
+		release()
+	}
+}
+
+func (pc *proxyConn) releaseAll() {
+	pc.mu.Lock()
+	held := pc.held
+	pc.held = map[int32]func(){}
+	pc.mu.Unlock()
+	for _, release := range held {
+		release()
+	}
 }
 
 // serve runs until l is closed.
@@ -224,7 +270,8 @@ func (p *wireProxy) handle(client net.Conn) {
 		client.Close()
 		return
 	}
-	pc := &proxyConn{client: client, upstream: upstream, closed: make(chan struct{})}
+	ctx, cancel := context.WithCancel(context.Background())
+	pc := &proxyConn{client: client, upstream: upstream, ctx: ctx, held: map[int32]func(){}}
 	p.mu.Lock()
 	p.conns[pc] = struct{}{}
 	p.mu.Unlock()
@@ -233,12 +280,12 @@ func (p *wireProxy) handle(client net.Conn) {
 	go func() { p.clientToUpstream(pc); done <- struct{}{} }()
 	go func() { p.upstreamToClient(pc); done <- struct{}{} }()
 	<-done
-	// either side failing ends the pair
-	close(pc.closed)
+	// either side failing ends the pair, and any wait for a lock
+	cancel()
 	client.Close()
 	upstream.Close()
 	<-done
-	p.releaseLock(pc)
+	pc.releaseAll()
 	p.inFlight.Add(-pc.pending.Swap(0))
 
 	p.mu.Lock()
@@ -246,28 +293,30 @@ func (p *wireProxy) handle(client net.Conn) {
 	p.mu.Unlock()
 }
 
-// acquire takes the locks for key and returns what frees them.
-func (p *wireProxy) acquire(key string) func() {
+// acquire takes the locks for key and returns what frees them, or ctx's error
+// when ctx ends first.
+func (p *wireProxy) acquire(ctx context.Context, key string) (func(), error) {
 	if key == exclusiveLock {
-		p.schema.Lock()
-		return p.schema.Unlock
+		if err := p.schema.Acquire(ctx, schemaUnits); err != nil {
+			return nil, err
+		}
+		return func() { p.schema.Release(schemaUnits) }, nil
 	}
 	p.mu.Lock()
 	l, ok := p.locks[key]
 	if !ok {
-		l = &sync.Mutex{}
+		l = semaphore.NewWeighted(1)
 		p.locks[key] = l
 	}
 	p.mu.Unlock()
-	p.schema.RLock()
-	l.Lock()
-	return func() { l.Unlock(); p.schema.RUnlock() }
-}
-
-func (p *wireProxy) releaseLock(pc *proxyConn) {
-	if release := pc.release.Swap(nil); release != nil {
-		(*release)()
+	if err := p.schema.Acquire(ctx, 1); err != nil {
+		return nil, err
 	}
+	if err := l.Acquire(ctx, 1); err != nil {
+		p.schema.Release(1)
+		return nil, err
+	}
+	return func() { l.Release(1); p.schema.Release(1) }, nil
 }
 
 func (p *wireProxy) clientToUpstream(pc *proxyConn) {
@@ -285,15 +334,11 @@ func (p *wireProxy) clientToUpstream(pc *proxyConn) {
 			// A connection sends its next request only after the reply to this one
 			// (or it is torn down, which releases the locks), so waiting here never
 			// waits on ourselves.
-			release := p.acquire(key)
-			select {
-			case <-pc.closed: // e.g. upstream died while we waited
-				release()
+			release, err := p.acquire(pc.ctx, key)
+			if err != nil { // the pair was torn down while we waited
 				return
-			default:
 			}
-			pc.waitingFor.Store(m.requestID)
-			pc.release.Store(&release)
+			pc.hold(m.requestID, release)
 		}
 		if expectsReply {
 			pc.pending.Add(1)
@@ -316,20 +361,20 @@ func (p *wireProxy) upstreamToClient(pc *proxyConn) {
 			}
 			return
 		}
-		if _, err := pc.client.Write(m.raw); err != nil {
-			p.logger.Debug("client write", slog.String("error", err.Error()))
-			return
-		}
 		final := m.msgFlags()&msgFlagMoreToCome == 0 // exhaust replies keep streaming
 		if final && (m.opCode == opMsg || m.opCode == opReply || m.opCode == opCompressed) {
+			// The write is done once FerretDB has answered: free its locks before the
+			// client sees the reply, so the client's next request never finds them held.
+			pc.releaseFor(m.responseTo)
 			if pc.pending.Add(-1) >= 0 {
 				p.inFlight.Add(-1)
 			} else {
 				pc.pending.Store(0)
 			}
-			if pc.release.Load() != nil && m.responseTo == pc.waitingFor.Load() {
-				p.releaseLock(pc)
-			}
+		}
+		if _, err := pc.client.Write(m.raw); err != nil {
+			p.logger.Debug("client write", slog.String("error", err.Error()))
+			return
 		}
 	}
 }

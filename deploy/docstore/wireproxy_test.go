@@ -333,3 +333,100 @@ func TestShutdownClosesClientConnections(t *testing.T) {
 		t.Error("client connection still open after shutdown")
 	}
 }
+
+// lockFree fails the test unless a write to collection on a new connection is
+// answered within a second: nothing holds that collection's lock.
+func lockFree(t *testing.T, addr, collection string) {
+	t.Helper()
+	c, err := net.Dial("tcp", addr)
+	if err != nil {
+		t.Fatal(err)
+	}
+	defer c.Close()
+	_ = c.SetDeadline(time.Now().Add(time.Second))
+	roundTripOn(t, c, bufio.NewReader(c), 1, "update", collection)
+	if t.Failed() {
+		t.Fatalf("the lock on %q is still held", collection)
+	}
+}
+
+// A client's next write may reach the proxy before the reply to its last one
+// has been relayed; each write's locks must still be freed by its own reply.
+// (One release slot per connection lost the first: that collection stayed
+// locked, and every later write to it waited for ever.)
+func TestWriteLocksFreedWhenTheNextWriteComesFirst(t *testing.T) {
+	up := newFakeUpstream(t, 5*time.Millisecond)
+	_, addr := startProxy(t, up.ln.Addr().String())
+	c, err := net.Dial("tcp", addr)
+	if err != nil {
+		t.Fatal(err)
+	}
+	defer c.Close()
+	_ = c.SetDeadline(time.Now().Add(2 * time.Second))
+	for id, coll := range []string{"task_durations", "task_synergies"} {
+		if _, err := c.Write(buildOpMsgOn(int32(id+1), 0, 0, "update", coll, false)); err != nil {
+			t.Fatal(err)
+		}
+	}
+	r := bufio.NewReader(c)
+	for i := 0; i < 2; i++ {
+		if _, err := readWireMessage(r); err != nil {
+			t.Fatalf("reply %d: %v", i+1, err)
+		}
+	}
+	lockFree(t, addr, "task_durations")
+	lockFree(t, addr, "task_synergies")
+}
+
+// The statistics service writes two collections in turn on one connection; with
+// the locks freed after the reply was relayed, the client's next request
+// sometimes came first (here within a few hundred round trips).
+func TestAlternatingWritesLeaveNoLockHeld(t *testing.T) {
+	up := newFakeUpstream(t, 0)
+	_, addr := startProxy(t, up.ln.Addr().String())
+	c, err := net.Dial("tcp", addr)
+	if err != nil {
+		t.Fatal(err)
+	}
+	defer c.Close()
+	r := bufio.NewReader(c)
+	for i := 0; i < 5000; i++ {
+		_ = c.SetDeadline(time.Now().Add(2 * time.Second))
+		roundTripOn(t, c, r, int32(2*i+1), "update", "task_durations")
+		roundTripOn(t, c, r, int32(2*i+2), "update", "task_synergies")
+		if t.Failed() {
+			t.Fatalf("a write blocked after %d rounds: a lock was left held", i)
+		}
+	}
+	lockFree(t, addr, "task_durations")
+}
+
+// A request waiting for a lock gives up when its connection is torn down, so
+// shutdown never waits for a lock another client holds.
+func TestShutdownDoesNotWaitForALockedWrite(t *testing.T) {
+	up := newFakeUpstream(t, 3*time.Second)
+	p, addr := startProxy(t, up.ln.Addr().String())
+	holder, err := net.Dial("tcp", addr)
+	if err != nil {
+		t.Fatal(err)
+	}
+	defer holder.Close()
+	if _, err := holder.Write(buildOpMsgOn(1, 0, 0, "update", "x", false)); err != nil {
+		t.Fatal(err)
+	}
+	waiter, err := net.Dial("tcp", addr)
+	if err != nil {
+		t.Fatal(err)
+	}
+	defer waiter.Close()
+	time.Sleep(50 * time.Millisecond)
+	if _, err := waiter.Write(buildOpMsgOn(2, 0, 0, "update", "x", false)); err != nil {
+		t.Fatal(err)
+	}
+	time.Sleep(50 * time.Millisecond)
+	start := time.Now()
+	p.shutdown(0)
+	if d := time.Since(start); d > time.Second {
+		t.Errorf("shutdown took %s with a write waiting for a lock", d)
+	}
+}
