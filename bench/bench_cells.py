@@ -1,7 +1,8 @@
 """Many cells on one stack: one dispatcher, task manager and statistics process serving N
 cells (HRC_CELLS), a zero-duration scripted executor, plans running in every cell at once,
-until the target number of results is stored. Prints per-cell counts, losses, duplicates and
-cross-cell attributions (all must be 0), and the throughput.
+until the target number of results (in all cells together) is stored. Prints per-cell counts,
+losses, duplicates and cross-cell attributions (all must be 0), the throughput, and the rate at
+which the first and the last thousand results were stored (the cost must not grow with them).
 
     .venv/bin/python bench/bench_cells.py [--cells 10] [--results 10000]
 """
@@ -47,6 +48,11 @@ def main() -> None:
         threads = [threading.Thread(target=run_cell, args=(c,), daemon=True) for c in cells]  # a SIGTERM ends the bench
         for t in threads:
             t.start()
+        samples = [(t0, 0)]  # (time, results stored in all cells), from the cells' counters
+        with Store(base) as store:
+            while any(t.is_alive() for t in threads):
+                time.sleep(0.25)
+                samples.append((time.monotonic(), sum(store.result_count(c) for c in cells)))
         for t in threads:
             t.join()
         wall = time.monotonic() - t0
@@ -67,6 +73,13 @@ def main() -> None:
                 print(f"{c}: {len(docs)} results, statistics over {learned} results")
         print(f"{args.cells} cells, {total} results in {wall:.1f} s ({total / wall:.0f} results/s); "
               f"lost {lost}, duplicated {dup}, in another cell {foreign}; failures: {failures or 'none'}")
+        n = samples[-1][1]
+        if n >= 2000:
+            def reached(k: int) -> float:
+                return next(t for t, m in samples if m >= k)
+            first, last = 1000 / (reached(1000) - t0), 1000 / (reached(n) - reached(n - 1000))
+            print(f"stored: first thousand at {first:.0f} results/s, last thousand at {last:.0f} results/s "
+                  f"(ratio {last / first:.2f}, target >= 0.5)")
 
 
 if __name__ == "__main__":

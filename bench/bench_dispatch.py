@@ -3,11 +3,14 @@
 Starts a router, the docstore, the dispatcher, the task manager and the scripted executor
 (duration 0), runs plans of chained robot tasks one after the other (by default 40 plans of
 25 tasks, the size of the mosaic plan), and prints p50/p99 of the time between consecutive
-events of a run from its start on (request -> task manager -> executor -> result stored ->
-feedback -> dispatcher -> next request), the executor's wait between tasks (from the stored
+events of a run from its start on (request -> task manager -> executor -> result journaled ->
+feedback -> dispatcher -> next request; the store write follows behind), the executor's wait between tasks (from the stored
 timestamps), tasks per second, and the plan submission time.
 
-    .venv/bin/python bench/bench_dispatch.py [--plans 40] [--plan-size 25]
+    .venv/bin/python bench/bench_dispatch.py [--plans 40] [--plan-size 25] [--preload 100000]
+
+--preload first stores that many results (and their plan runs) in the cell, as months of work
+leave them: the dispatch path must cost the same.
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ import time
 
 import numpy as np
 
-from benchlib import bench_stack, scripted_executor, wait_alive
+from benchlib import bench_stack, preload, scripted_executor, wait_alive
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -26,6 +29,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--plans", type=int, default=40)
     ap.add_argument("--plan-size", type=int, default=25)
+    ap.add_argument("--preload", type=int, default=0, help="results stored before the run")
     args = ap.parse_args()
     with bench_stack(("dispatcher", "task_manager"), lambda cfg: [scripted_executor(cfg, SCRIPTED_AGENTS="ur5_on_guide")],
                      cell="bench") as cfg:
@@ -33,6 +37,10 @@ def main() -> None:
             store.ensure_indexes()
             store.upsert("task_properties", {"name": "pick_orange_box", "type": "pick", "agent": ["ur5_on_guide"],
                                              "goal": ["orange_box"], "description": ""})
+            if args.preload:
+                t0 = time.monotonic()
+                preload(store, args.preload, cfg.cell)
+                print(f"preloaded {store.result_count():,} results in {time.monotonic() - t0:.0f} s")
             wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
             events: queue.Queue = queue.Queue()
             bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put((time.perf_counter(), m)))
@@ -65,8 +73,9 @@ def main() -> None:
             total = time.perf_counter() - t_all
             gaps = np.array(gaps)
             recipes = [f"bench-{p}" for p in range(args.plans)]
-            docs = store.find("task_results", {"recipe": {"$in": recipes}},
-                              projection={"_id": 0, "recipe": 1, "task_id": 1, "t_start": 1, "t_end": 1})
+            docs = [d for d in (store.get("task_results", f"{r}/t{i}/0", projection={"_id": 0, "recipe": 1, "task_id": 1,
+                                                                                    "t_start": 1, "t_end": 1})
+                                for r in recipes for i in range(args.plan_size)) if d is not None]
             stored = len({(d["recipe"], d["task_id"]) for d in docs})
             assert n_tasks == stored == len(docs) == args.plans * args.plan_size, (n_tasks, stored, len(docs))
             # The executor's view (its clock, stored with each result): from its result to its next

@@ -57,3 +57,33 @@ def bench_stack(services: tuple[str, ...], extra=lambda cfg: [], env: dict[str, 
     finally:
         sup.stop()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: int = 1000) -> None:
+    """n_results stored results of finished plan runs (a run's worth of plan runs too), as a cell
+    that has worked for a while leaves them: the store's size, not its content, is what matters."""
+    from services.runtime import store as st
+
+    runs = -(-n_results // tasks_per_run)
+    for first in range(0, runs, batch // tasks_per_run or 1):
+        docs, plan_runs = [], []
+        for r in range(first, min(runs, first + (batch // tasks_per_run or 1))):
+            recipe = f"preload-{r:06d}"
+            t0 = 1.7e9 + r * 100.0
+            tasks = {}
+            for k in range(min(tasks_per_run, n_results - r * tasks_per_run)):
+                tid = f"t{k}"
+                docs.append({"name": "pick_orange_box", "type": "pick", "agent": "ur5_on_guide", "outcome": 1,
+                             "recipe": recipe, "task_id": tid, "attempt": 0, "idempotency_key": f"{recipe}/{tid}/0",
+                             "t_start": t0 + k, "t_end": t0 + k + 0.9, "duration_real": 0.9})
+                tasks[tid] = {"status": "finished", "attempt": 0, "t_start": t0 + k, "t_end": t0 + k + 0.9}
+            plan_runs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,
+                              "updated": t0 + tasks_per_run, "tasks": tasks, "reason": "",
+                              "plan": {"recipe": recipe, "tasks": [{"id": t, "name": "pick_orange_box",
+                                                                    "agent": "ur5_on_guide"} for t in tasks]}})
+        store.insert_results(docs, cell)
+        for run in plan_runs:
+            try:
+                store.insert_new(st.PLAN_RUNS, run, cell)
+            except st.Duplicate:
+                pass

@@ -166,15 +166,15 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
 
     @app.get("/task-properties/{name}", tags=["task properties"])
     def get_property(name: str, cell: Optional[str] = Cell()) -> dict[str, Any]:
-        docs = store.find(st.TASK_PROPERTIES, {"name": name}, cell_of(cell))
-        if not docs:
+        doc = store.get(st.TASK_PROPERTIES, name, cell=cell_of(cell))
+        if doc is None:
             raise HTTPException(404, f"no task named {name!r} in cell {cell_of(cell)!r}")
-        return to_plain(docs[0])
+        return to_plain(doc)
 
     @app.post("/task-properties", status_code=201, tags=["task properties"], dependencies=[Depends(writer)])
     def create_property(doc: dict[str, Any] = Body(...), cell: Optional[str] = Cell()) -> dict[str, Any]:
         doc = checked("task_properties", {k: v for k, v in doc.items() if k != "cell"})
-        if store.count(st.TASK_PROPERTIES, {"name": doc["name"]}, cell_of(cell)):
+        if store.get(st.TASK_PROPERTIES, doc["name"], cell=cell_of(cell), projection={"_id": 1}):
             raise HTTPException(409, f"task {doc['name']!r} exists; use PUT /task-properties/{doc['name']} to replace it")
         store.upsert(st.TASK_PROPERTIES, doc, cell_of(cell))
         return get_property(doc["name"], cell)
@@ -189,8 +189,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
 
     @app.delete("/task-properties/{name}", status_code=204, tags=["task properties"], dependencies=[Depends(writer)])
     def delete_property(name: str, cell: Optional[str] = Cell()) -> None:
-        res = store[st.TASK_PROPERTIES].delete_one({"cell": cell_of(cell), "name": name})
-        if not res.deleted_count:
+        if not store.delete(st.TASK_PROPERTIES, name, cell=cell_of(cell)):
             raise HTTPException(404, f"no task named {name!r} in cell {cell_of(cell)!r}")
 
     # -- task results ----------------------------------------------------------
@@ -202,17 +201,29 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
         t_from: Optional[float] = Query(None, ge=0, description="t_start >= t_from (epoch s)"),
         t_to: Optional[float] = Query(None, ge=0, description="t_start < t_to (epoch s)"),
         limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=10_000_000),
+        after: Optional[str] = Query(None, min_length=1, max_length=600,
+                                     description="the `next` of the previous page: results after it, in _id order"),
     ) -> dict[str, Any]:
+        """Stored results, filtered. Pages in `_id` order with `after` (the previous page's `next`;
+        no skipping over earlier pages), or in time order with `offset`. On the embedded store
+        any filter reads the whole collection; `total` without a filter is the cell's counter."""
         if t_from is not None and t_to is not None and t_to < t_from:
             raise HTTPException(400, "t_to must not be before t_from")
         filt: dict[str, Any] = {k: v for k, v in {"agent": agent, "name": name, "recipe": recipe,
                                                   "outcome": outcome}.items() if v is not None}
         if t_from is not None or t_to is not None:
             filt["t_start"] = {k: v for k, v in (("$gte", t_from), ("$lt", t_to)) if v is not None}
-        items = store.find(st.TASK_RESULTS, filt, cell_of(cell), sort=[("t_start", 1), ("_id", 1)],
-                           skip=offset, limit=limit)
-        return {"total": store.count(st.TASK_RESULTS, filt, cell_of(cell)), "limit": limit,
-                "offset": offset, "items": plain(items)}
+        total = store.count(st.TASK_RESULTS, filt, cell_of(cell)) if filt else store.result_count(cell_of(cell))
+        if after is not None:
+            items = store.find(st.TASK_RESULTS, {**filt, "_id": {"$gt": after}}, cell_of(cell), sort=[("_id", 1)],
+                               limit=limit)
+        else:
+            items = store.find(st.TASK_RESULTS, filt, cell_of(cell), sort=[("t_start", 1), ("_id", 1)],
+                               skip=offset, limit=limit)
+        page = {"total": total, "limit": limit, "offset": offset, "items": plain(items)}
+        if after is not None or len(items) == limit:
+            page["next"] = items[-1]["_id"] if len(items) == limit else None
+        return page
 
     @app.post("/task-results", tags=["task results"], dependencies=[Depends(writer)])
     def add_results(docs: list[Any] = Body(..., max_length=10000), cell: Optional[str] = Cell()) -> dict[str, Any]:
@@ -308,10 +319,10 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
 
     @app.get("/plan-runs/{recipe}", tags=["plan runs"])
     def get_plan_run(recipe: str, cell: Optional[str] = Cell()) -> dict[str, Any]:
-        docs = store.find(st.PLAN_RUNS, {"recipe": recipe}, cell_of(cell))
-        if not docs:
+        doc = store.get(st.PLAN_RUNS, recipe, cell=cell_of(cell))
+        if doc is None:
             raise HTTPException(404, f"no plan run {recipe!r} in cell {cell_of(cell)!r}")
-        return to_plain(docs[0])
+        return to_plain(doc)
 
     @app.post("/plan-runs/{recipe}/cancel", tags=["plan runs"], dependencies=[Depends(writer)])
     def cancel_plan_run(recipe: str) -> dict[str, Any]:
@@ -336,10 +347,10 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
 
     @app.get("/plans/{plan_id}", tags=["plans"])
     def get_plan(plan_id: str = plan_id_path(), cell: Optional[str] = Cell()) -> dict[str, Any]:
-        docs = store.find(st.PLANS, {"plan_id": plan_id}, cell_of(cell))
-        if not docs:
+        doc = store.get(st.PLANS, plan_id, cell=cell_of(cell))
+        if doc is None:
             raise HTTPException(404, f"no plan {plan_id!r} in cell {cell_of(cell)!r}")
-        return to_plain(docs[0])
+        return to_plain(doc)
 
     @app.post("/plans/{plan_id}/dispatch", status_code=202, tags=["plans"], dependencies=[Depends(writer)])
     def dispatch_plan(plan_id: str = plan_id_path(), options: dict[str, Any] = Body(default_factory=dict)) -> dict[str, Any]:
@@ -352,10 +363,10 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
             raise HTTPException(422, f"body: unknown field(s) {', '.join(unknown)}; allowed: recipe, replan, policy")
         if "replan" in options and not isinstance(options["replan"], bool):
             raise HTTPException(422, "body: replan must be true or false")
-        docs = store.find(st.PLANS, {"plan_id": plan_id}, cfg.cell)
-        if not docs:
+        doc = store.get(st.PLANS, plan_id)
+        if doc is None:
             raise HTTPException(404, f"no plan {plan_id!r} in cell {cfg.cell!r}")
-        doc = to_plain(docs[0])
+        doc = to_plain(doc)
         plan = {k: doc[k] for k in ("tasks", "planner", "policy") if k in doc}
         plan.update(recipe=options.get("recipe") or f"{plan_id}.r{uuid.uuid4().hex[:8]}", cell=cfg.cell, plan_id=plan_id)
         if "policy" in options:

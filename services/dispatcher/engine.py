@@ -4,7 +4,13 @@ across agents, and applying the failure policy.
 All state changes happen on one engine thread fed by a queue (bus handlers only post to it),
 so no locks are needed and the order of events is the order of decisions. The state of each
 run is written behind to the store (`plan_runs`), coalesced, so a slow or absent store never
-stalls dispatch, and a restarted dispatcher resumes every run that was still running.
+stalls dispatch, and a restarted dispatcher resumes every run that was still running (the
+cell's `cell_state` document lists them, so resuming reads nothing but those runs by `_id`).
+
+A task's feedback comes once its result is durable in the task manager's journal, which stores
+it behind; a run's end is announced once its results are in the store (the task manager's
+`results/stored` announcements), so whoever reads them after the end event finds them all, or
+after STORED_WAIT when the store cannot take them now (the journal keeps them meanwhile).
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from .validation import PlanRejected, check_plan, predecessors
 log = logging.getLogger("dispatcher")
 
 DONE = ("finished", "skipped")
+STORED_WAIT = 2.0  # s a run's end waits at most for its results to be stored
 
 
 @dataclass
@@ -45,6 +52,9 @@ class Run:
     resumed: bool = False                       # after a restart every send may be a repeat
     idle_told: set[str] = field(default_factory=set)   # agents announced idle since their last task
     store_id: Any = None                        # _id of its plan_runs document
+    unstored: set[str] = field(default_factory=set)    # results reported by feedback, not yet announced stored
+    after_stored: list[Callable[[], None]] = field(default_factory=list)  # to do once unstored is empty
+    stored: set[str] = field(default_factory=set)      # results announced stored (before their feedback, too)
 
     def __post_init__(self) -> None:
         self.set_tasks(self.plan["tasks"])
@@ -70,6 +80,7 @@ class Dispatcher:
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._seq = itertools.count()
         self._dirty: dict[str, tuple[Any, dict[str, Any]]] = {}   # recipe -> (store id, document)
+        self._running: list[str] | None = None   # the running runs, when changed and not yet written
         self._dirty_lock = threading.Condition()
         self._stop = threading.Event()
         self._engine = threading.Thread(target=self._loop, name="engine", daemon=True)
@@ -85,6 +96,7 @@ class Dispatcher:
         b.serve(b.key("dispatcher", "command"), "plan_command", lambda k, cmd: self.call(self._command, cmd))
         # Feedback is parsed and handled on the engine thread itself (no worker in between).
         b.subscribe(b.key("task", "*", "feedback"), "task_feedback", lambda k, fb: self._feedback(fb), deliver=self.post)
+        b.subscribe(b.key("results", "stored"), "result_stored", lambda k, m: self._stored(m["result"]), deliver=self.post)
 
     def stop(self) -> None:
         self._stop.set()
@@ -137,7 +149,14 @@ class Dispatcher:
     def _save(self, run: Run) -> None:
         with self._dirty_lock:
             self._dirty[run.recipe] = (run.store_id, run.doc())
+            if run.status != "running":
+                self._running = self._running_recipes()
             self._dirty_lock.notify()
+
+    def _running_recipes(self) -> list[str]:
+        """The runs still running, oldest first (the HMI shows the newest)."""
+        return sorted((r.recipe for r in self.runs.values() if r.status == "running"),
+                      key=lambda rc: self.runs[rc].t_start)
 
     def _persist_loop(self) -> None:
         while True:
@@ -152,6 +171,7 @@ class Dispatcher:
             with self._dirty_lock:
                 batch.update(self._dirty)
                 self._dirty = {}
+                running, self._running = self._running, None
             for recipe, (store_id, doc) in batch.items():
                 try:
                     self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
@@ -162,6 +182,14 @@ class Dispatcher:
                     self._stop.wait(0.5)
                     if self._stop.is_set():
                         return
+            if running is not None:
+                try:
+                    self.store.set_cell_state({"running": running})
+                except st.StoreUnavailable:
+                    with self._dirty_lock:
+                        if self._running is None:
+                            self._running = running
+                            self._dirty_lock.notify()
 
     # -- plan submission and commands --------------------------------------------
     def _properties(self) -> dict[str, dict[str, Any]]:
@@ -192,6 +220,8 @@ class Dispatcher:
         # The unique index on the recipe refuses a run that exists already (of an earlier
         # process, or ended and forgotten).
         try:
+            # Listed first: a listed run that is not stored is passed over when resuming.
+            self.store.set_cell_state({"running": self._running_recipes() + [recipe]})
             run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
         except st.Duplicate:
             raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None
@@ -206,10 +236,13 @@ class Dispatcher:
     def _command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         run = self.runs.get(cmd["recipe"])
         if run is None:
-            docs = self.store.find(st.PLAN_RUNS, {"recipe": cmd["recipe"]}, projection={"_id": 0, "cell": 0})
-            if not docs:
+            try:
+                doc = self.store.get(st.PLAN_RUNS, cmd["recipe"], projection={"_id": 0, "cell": 0})
+            except st.StoreUnavailable:
+                raise RequestError("unavailable", "document store unreachable") from None
+            if doc is None:
                 raise RequestError("not_found", f"no plan run {cmd['recipe']!r}")
-            return docs[0]
+            return doc
         if cmd["command"] == "cancel" and run.status == "running":
             self._end(run, "cancelled", "cancelled on request")
         elif cmd["command"] == "replace":
@@ -247,25 +280,19 @@ class Dispatcher:
         results in the store are the truth about which tasks finished; everything else is
         sent again, flagged as a repeat, and the task manager answers from what it knows."""
         try:
-            docs = self.store.find(st.PLAN_RUNS, {"status": "running"})
-            results = {d["recipe"]: self.store.find(st.TASK_RESULTS, {"recipe": d["recipe"]},
-                                                    projection={"task_id": 1, "attempt": 1, "outcome": 1,
-                                                                "t_start": 1, "t_end": 1})
-                       for d in docs}
+            docs = [d for d in (self.store.get(st.PLAN_RUNS, rc) for rc in self.store.cell_state().get("running", []))
+                    if d is not None and d.get("status") == "running" and d["recipe"] not in self.runs]
+            results = {d["recipe"]: self._stored_results(d) for d in docs}
         except st.StoreUnavailable:
             log.warning("store unreachable at start; will retry resuming runs")
             self.after(1.0, self._resume_all)
             return
         for d in docs:
-            if d["recipe"] in self.runs:
-                continue
             tasks = {tid: {"status": "skipped" if ts["status"] == "skipped" else "pending",
                            "attempt": ts.get("attempt", 0)} for tid, ts in d["tasks"].items()}
-            for r in sorted(results[d["recipe"]], key=lambda r: r.get("attempt", 0)):
-                ts = tasks.get(r.get("task_id"))
-                if ts is None or ts["status"] == "finished":
-                    continue
-                ts["attempt"] = max(ts["attempt"], r.get("attempt", 0))
+            for tid, r in results[d["recipe"]].items():
+                ts = tasks[tid]
+                ts["attempt"] = max(ts["attempt"], r["attempt"])
                 if r["outcome"] == 1:
                     ts.update(status="finished", t_start=r["t_start"], t_end=r["t_end"])
             run = Run(d["recipe"], d["plan"], tasks, t_start=d.get("t_start") or clock.now(), resumed=True,
@@ -275,6 +302,23 @@ class Dispatcher:
             self._event(run, "resumed")
             self._advance(run)
             self._save(run)
+
+    def _stored_results(self, doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        """Per task of a stored run, its last stored result: attempts are looked up by `_id`
+        from 0 (or the stored attempt) on, until one is missing or succeeded."""
+        out = {}
+        for tid, ts in doc["tasks"].items():
+            attempt = ts.get("attempt", 0)
+            while True:
+                r = self.store.get(st.TASK_RESULTS, f"{doc['recipe']}/{tid}/{attempt}",
+                                   projection={"attempt": 1, "outcome": 1, "t_start": 1, "t_end": 1})
+                if r is None:
+                    break
+                out[tid] = r
+                if r["outcome"] == 1:
+                    break
+                attempt += 1
+        return out
 
     # -- dispatch ------------------------------------------------------------------
     def _policy(self, run: Run) -> tuple[str, int, float]:
@@ -290,8 +334,44 @@ class Dispatcher:
             self._dispatch_ready(run)
         if finished is not None:
             self._event(run, "task_finished", finished)
-        if run.status == "running" and all(ts["status"] in DONE for ts in run.tasks.values()):
-            self._end(run, "finished")
+        if run.status == "running" and not run.after_stored and all(ts["status"] in DONE for ts in run.tasks.values()):
+            self._when_stored(run, lambda: run.status == "running" and self._end(run, "finished"))
+
+    # -- results in the store ----------------------------------------------------------
+    def _when_stored(self, run: Run, then: Callable[[], Any]) -> None:
+        """then() once every result the run's feedback reported is in the store (announced on
+        results/stored), so whoever reads a run's results after its end event finds them; or
+        after STORED_WAIT if the store cannot take them now (they are durable in the task
+        manager's journal, which stores them when it can), so the cell never waits for the store."""
+        if not run.unstored:
+            then()
+            return
+        run.after_stored.append(then)
+        if len(run.after_stored) == 1:
+            self.after(STORED_WAIT, lambda: self._stored_wait_over(run))
+
+    def _stored_wait_over(self, run: Run) -> None:
+        if run.after_stored:
+            log.info("results not in the store yet; going on (the task manager's journal holds them)",
+                     extra={"recipe": run.recipe, "results": len(run.unstored)})
+            run.unstored.clear()
+            self._run_after_stored(run)
+
+    def _run_after_stored(self, run: Run) -> None:
+        todo, run.after_stored = run.after_stored, []
+        for then in todo:
+            then()
+
+    def _stored(self, doc: dict[str, Any]) -> None:
+        run = self.runs.get(doc["recipe"])
+        if run is None:
+            return
+        key = doc["idempotency_key"]
+        run.stored.add(key)
+        if key in run.unstored:
+            run.unstored.discard(key)
+            if not run.unstored:
+                self._run_after_stored(run)
 
     def _dispatch_ready(self, run: Run) -> None:
         for agent, ids in run.order.items():
@@ -381,6 +461,8 @@ class Dispatcher:
             self._event(run, "task_started", tid)
             return
         ts.update(t_start=fb.get("t_start"), t_end=fb.get("t_end"))
+        if fb.get("t_end") is not None and fb.get("idempotency_key") and fb["idempotency_key"] not in run.stored:
+            run.unstored.add(fb["idempotency_key"])  # the attempt ran: its result is being stored
         if fb["status"] == "finished" and fb.get("outcome", 1) == 1:
             ts["status"] = "finished"
             self._advance(run, finished=tid)
@@ -413,7 +495,7 @@ class Dispatcher:
                     self.bus.publish(self.bus.key("executor", agent, "cancel"),
                                      {"goal_id": self._goal_id(run, tid), "reason": f"plan {status}"})
         run.status, run.reason, run.t_end = status, reason, clock.now()
-        self._event(run, status, reason=reason or None)
+        self._when_stored(run, lambda: self._event(run, status, reason=reason or None))
         self._save(run)
 
     def _event(self, run: Run, event: str, tid: str | None = None, reason: str | None = None) -> None:

@@ -20,13 +20,12 @@ def pending_tasks(store: st.Store, cell: str, agent: str, recipe: str | None,
                   current_task_id: str | None) -> list[dict[str, Any]]:
     """Pending tasks of `agent` after `current_task_id` in plan order (an agent runs its
     tasks in list order), from the run `recipe`, or the latest running one if none is known."""
-    if recipe:
-        runs = store.find(st.PLAN_RUNS, {"recipe": recipe}, cell, limit=1)
-    else:
-        runs = store.find(st.PLAN_RUNS, {"status": "running"}, cell, sort=[("updated", -1)], limit=1)
-    if not runs:
+    if not recipe:  # the newest running run, from the dispatcher's list (no scan of the runs)
+        running = store.cell_state(cell).get("running") or []
+        recipe = running[-1] if running else None
+    run = store.get(st.PLAN_RUNS, recipe, cell=cell) if recipe else None
+    if run is None:
         return []
-    run = runs[0]
     plan_tasks = (run.get("plan") or {}).get("tasks") or []
     status = run.get("tasks") or {}
     mine = [t for t in plan_tasks if isinstance(t, dict) and t.get("agent") == agent]
@@ -37,10 +36,10 @@ def pending_tasks(store: st.Store, cell: str, agent: str, recipe: str | None,
                 and (status.get(t.get("id")) or {}).get("status", "pending") == "pending"][:MAX_SHOWN]
     names = sorted({t["name"] for t in upcoming if t.get("name")})
     descriptions = {}
-    if names:
-        for p in store.find(st.TASK_PROPERTIES, {"name": {"$in": names}}, cell,
-                            projection={"name": 1, "description": 1}):
-            descriptions[p.get("name")] = p.get("description") or ""
+    for name in names:
+        p = store.get(st.TASK_PROPERTIES, name, cell=cell, projection={"description": 1})
+        if p is not None:
+            descriptions[name] = p.get("description") or ""
     return [{"source": "plan", "task_id": t.get("id"), "name": t.get("name", ""),
              "description": descriptions.get(t.get("name"), ""), "duration_planned": t.get("duration_planned"),
              "recipe": run.get("recipe")} for t in upcoming]

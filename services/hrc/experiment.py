@@ -20,6 +20,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from services.runtime import plan_runs
 from services.runtime import store as st
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
@@ -110,6 +111,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    stored_before = store.result_count()
     with Progress(*columns, console=console, transient=False) as progress:
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
@@ -118,7 +120,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
             if not reply.get("accepted"):
                 raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
             wait_for_end(bus, events, recipe, plan_timeout)
-            stored += store.count(st.TASK_RESULTS, {"recipe": recipe})  # FerretDB scans: count this run only
+            stored = store.result_count() - stored_before  # a finished run's results are all stored
             progress.update(bar, advance=1, stored=f"results stored: {stored}")
     wall = time.monotonic() - t0
     results = stored
@@ -224,11 +226,12 @@ class Comparison:
         return self.predicted("synergy") / self.predicted("baseline")
 
 
-def executed_makespan(store: st.Store, recipe: str) -> float:
-    docs = store.find(st.TASK_RESULTS, {"recipe": recipe, "outcome": 1}, projection={"t_start": 1, "t_end": 1})
-    if not docs:
-        raise RuntimeError(f"plan run {recipe} finished but no successful results are stored")
-    return max(d["t_end"] for d in docs) - min(d["t_start"] for d in docs)
+def executed_makespan(bus: Bus, recipe: str) -> float:
+    run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
+    makespan, finished = plan_runs.executed_makespan(run)
+    if not finished:
+        raise RuntimeError(f"plan run {recipe} finished but the dispatcher reports no finished task")
+    return makespan
 
 
 def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, time_limit: float, console: Console,
@@ -259,7 +262,7 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
                     raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
                 wait_for_end(bus, events, recipe, plan_timeout)
                 recipes[mode].append(recipe)
-                executed[mode].append(executed_makespan(store, recipe))
+                executed[mode].append(executed_makespan(bus, recipe))
                 progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
     return Comparison(plans, recipes, executed, time.monotonic() - t0)
 

@@ -9,7 +9,7 @@ GOAL: the authors' goal YAML or our JSON goal, or the name of a goal shipped in 
 (JSON array or JSON lines). Without --durations/--synergies (and --properties) ``solve`` reads the cell's
 model from the store (HRC_MONGO_URL, HRC_MONGO_DB, HRC_CELL) and stores the plan in ``plans``;
 ``--dispatch`` then runs it on the stack (the dispatcher, over Zenoh) until it ends and prints the
-executed makespan from the stored results. Errors exit with status 2 and one line on stderr.
+executed makespan from the dispatcher's record of the run. Errors exit with status 2 and one line on stderr.
 """
 from __future__ import annotations
 
@@ -214,9 +214,9 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     import zenoh
 
     from services.runtime.bus import Bus, BusError, RemoteError
-    from services.runtime.store import StoreUnavailable
+    from services.runtime.plan_runs import executed_makespan
 
-    from .remote import executed_makespan, follow_run, subscribe_events
+    from .remote import follow_run, subscribe_events
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -244,15 +244,12 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(str(exc))
             try:
                 run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
-                n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
-            except BusError:
-                n_replans = len(replans)
+            except BusError as exc:
+                _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
     except zenoh.ZError as exc:
         _fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}")
-    try:
-        makespan, n = executed_makespan(store, recipe)
-    except StoreUnavailable as exc:
-        _unreachable(store, exc)
+    n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
+    makespan, n = executed_makespan(run)
     if end["status"] != "finished":
         _fail(f"plan run {recipe} {end['status']}: {end['reason']}")
     predicted = doc["planner"]["predicted_makespan"]

@@ -1,12 +1,11 @@
 """Running a plan on the live stack from the command line: submit it to the dispatcher, follow its
-events until it ends, and measure the executed makespan from the stored results."""
+events until it ends."""
 from __future__ import annotations
 
 import queue
 import time
 from typing import Any, Callable
 
-from services.runtime import store as st
 from services.runtime.bus import Bus, BusError
 
 TERMINAL = ("finished", "aborted", "cancelled")
@@ -41,11 +40,3 @@ def subscribe_events(bus: Bus) -> queue.Queue:
     events: queue.Queue = queue.Queue()
     bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
     return events
-
-
-def executed_makespan(store: st.Store, recipe: str) -> tuple[float, int]:
-    """(last end - first start, number of successful results) of a run, from the stored results."""
-    docs = store.find(st.TASK_RESULTS, {"recipe": recipe, "outcome": 1}, projection={"t_start": 1, "t_end": 1})
-    if not docs:
-        return float("nan"), 0
-    return max(d["t_end"] for d in docs) - min(d["t_start"] for d in docs), len(docs)

@@ -3,13 +3,19 @@
 Only plain CRUD, unique indexes and find/sort/skip/limit are used: FerretDB lacks $avg/$min/
 $max/$push/$lookup and transactions, so statistics are computed in numpy, not in pipelines.
 Every document carries its `cell`, so one database serves many cells.
+
+Every keyed document's `_id` is its natural key (`<cell>/<key>`, see `doc_id`), and the hot paths
+read and write by `_id`: the embedded store hands only `_id` filters to SQLite and decodes the whole
+collection for any other, so a lookup by any other field costs more with every document stored.
+Counts the services need often are kept as counters in `cell_state` instead of counted.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 from datetime import datetime
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
+from urllib.parse import quote
 
 import pymongo
 from pymongo import ASCENDING, errors
@@ -23,6 +29,8 @@ TASK_DURATIONS = "task_durations"
 TASK_SYNERGIES = "task_synergies"
 PLANS = "plans"
 PLAN_RUNS = "plan_runs"
+CELL_STATE = "cell_state"  # one document per cell (_id: the cell): counters, the running plan runs
+META = "meta"              # the store's own bookkeeping (the _id scheme's migration)
 
 # Natural key of each collection (within a cell): what makes a document unique.
 NATURAL_KEYS: dict[str, tuple[str, ...]] = {
@@ -45,6 +53,21 @@ Duplicate = errors.DuplicateKeyError
 # acknowledges a write before its journal is on disk (up to 100 ms later), so a power cut could
 # lose it. The embedded docstore commits every write to disk anyway and accepts the option.
 JOURNALED = WriteConcern(j=True)
+ID_SCHEME = 2  # version of the _id scheme; stores written before it are migrated once
+
+
+def doc_id(collection: str, cell: str, doc: dict[str, Any] | None = None, *values: Any) -> str:
+    """The `_id` of a keyed document: its cell and natural key (from `doc`, or the key values
+    given), e.g. `cell1/learn-001` for a plan run, `cell1/learn-001/r0_pick/0` for a result.
+    A single key value is taken as it is (a cell has no `/`, so it stays unambiguous); several
+    are each percent-quoted, so that a `/` inside one cannot make two keys equal."""
+    key = NATURAL_KEYS[collection]
+    parts = [doc[k] for k in key] if doc is not None else list(values)
+    if len(parts) != len(key):
+        raise ValueError(f"{collection}: natural key {key} needs {len(key)} values, got {len(parts)}")
+    if len(parts) == 1:
+        return f"{cell}/{parts[0]}"
+    return "/".join([cell, *(quote(str(v), safe="") for v in parts)])
 
 
 def result_key(doc: dict[str, Any]) -> str:
@@ -96,6 +119,33 @@ class Store:
         for coll, indexes in SECONDARY_INDEXES.items():
             for key in indexes:
                 self.db[coll].create_index([("cell", ASCENDING)] + [(k, ASCENDING) for k in key])
+        self.migrate_ids()
+
+    def migrate_ids(self) -> None:
+        """A store written before the natural-key `_id`s (ObjectIds then) gets them, once: a scan
+        of every keyed collection the first time, a single lookup of the marker afterwards."""
+        if (self.db[META].find_one({"_id": "id_scheme"}) or {}).get("version", 0) >= ID_SCHEME:
+            return
+        moved_results: dict[str, int] = {}
+        for coll, key in NATURAL_KEYS.items():
+            for d in list(self.db[coll].find({})):
+                if "cell" not in d or any(k not in d for k in key):
+                    continue
+                want = doc_id(coll, d["cell"], d)
+                if d["_id"] == want:
+                    continue
+                # delete first: the natural-key index refuses a second copy
+                self.db[coll].delete_one({"_id": d["_id"]})
+                try:
+                    self.db[coll].insert_one({**d, "_id": want})
+                except errors.DuplicateKeyError:  # another service migrating at the same time moved it
+                    continue
+                if coll == TASK_RESULTS:  # stored before there was a counter: counted now, by who moved it
+                    moved_results[d["cell"]] = moved_results.get(d["cell"], 0) + 1
+        for cell, n in moved_results.items():
+            self.db[CELL_STATE].update_one({"_id": cell}, {"$inc": {"task_results": n}, "$setOnInsert": {"cell": cell}},
+                                           upsert=True)
+        self.db[META].replace_one({"_id": "id_scheme"}, {"version": ID_SCHEME}, upsert=True)
 
     # -- results: append-only, exactly once -----------------------------------
     def insert_results(self, docs: Iterable[dict[str, Any]], cell: str | None = None) -> tuple[list[str], list[str]]:
@@ -107,6 +157,7 @@ class Store:
             doc = {k: v for k, v in d.items() if k != "_id"}
             doc["cell"] = cell
             doc["idempotency_key"] = result_key(d)
+            doc["_id"] = doc_id(TASK_RESULTS, cell, doc)
             if isinstance(doc.get("date"), str):  # JSON messages carry ISO dates; store BSON dates
                 try:
                     doc["date"] = datetime.fromisoformat(doc["date"].replace("Z", "+00:00"))
@@ -132,11 +183,29 @@ class Store:
             rejected = {e["index"] for e in exc.details["writeErrors"]}
         inserted = [k for i, k in enumerate(keys) if i not in rejected]
         dup = [k for i, k in enumerate(keys) if i in rejected]
+        if inserted:
+            # After the insert, so the counter never exceeds what is stored; a writer killed in
+            # between leaves it short by that batch (a lost announcement of those results would
+            # then go unseen by the statistics' check until its next full recompute).
+            self.db[CELL_STATE].update_one({"_id": cell}, {"$inc": {"task_results": len(inserted)},
+                                                           "$setOnInsert": {"cell": cell}}, upsert=True)
         return inserted, dup
+
+    def result_count(self, cell: str | None = None) -> int:
+        """Results stored in the cell, from its counter (not counted: see insert_results)."""
+        state = self.cell_state(cell)
+        return int(state.get("task_results", 0))
+
+    def cell_state(self, cell: str | None = None) -> dict[str, Any]:
+        return self.db[CELL_STATE].find_one({"_id": cell or self.cfg.cell}) or {}
+
+    def set_cell_state(self, fields: dict[str, Any], cell: str | None = None) -> None:
+        cell = cell or self.cfg.cell
+        self.db[CELL_STATE].update_one({"_id": cell}, {"$set": {**fields, "cell": cell}}, upsert=True)
 
     # -- keyed documents: upsert by natural key --------------------------------
     def _body(self, doc: dict[str, Any], cell: str | None) -> dict[str, Any]:
-        """The document as stored: in its cell, without an _id of its own (the store's is kept)."""
+        """The document as stored: in its cell, without an _id of its own (the caller sets it)."""
         return {**{k: v for k, v in doc.items() if k != "_id"}, "cell": cell or self.cfg.cell}
 
     def _journaled(self, collection: str):
@@ -145,19 +214,26 @@ class Store:
     def upsert(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> bool:
         """Insert or replace by natural key; returns True if a new document was created."""
         body = self._body(doc, cell)
-        flt = {"cell": body["cell"], **{k: body[k] for k in NATURAL_KEYS[collection]}}
-        res = self.db[collection].replace_one(flt, body, upsert=True)
+        res = self.db[collection].replace_one({"_id": doc_id(collection, body["cell"], body)}, body, upsert=True)
         return res.upserted_id is not None
 
-    def insert_new(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> Any:
-        """Insert a document whose natural key must be new (the unique index decides, raising
-        Duplicate); returns its _id, once it is in the journal. Cheaper than upsert, which the
-        embedded docstore runs as a scan of the collection."""
-        return self._journaled(collection).insert_one(self._body(doc, cell)).inserted_id
+    def insert_new(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> str:
+        """Insert a document whose natural key must be new (raising Duplicate otherwise); returns
+        its _id, once it is in the journal."""
+        body = self._body(doc, cell)
+        body["_id"] = doc_id(collection, body["cell"], body)
+        return self._journaled(collection).insert_one(body).inserted_id
+
+    def get(self, collection: str, *key: Any, cell: str | None = None,
+            projection: dict[str, int] | None = None) -> dict[str, Any] | None:
+        """The document with this natural key (e.g. get(PLAN_RUNS, recipe)), or None."""
+        return self.db[collection].find_one({"_id": doc_id(collection, cell or self.cfg.cell, None, *key)}, projection)
+
+    def delete(self, collection: str, *key: Any, cell: str | None = None) -> bool:
+        return self.db[collection].delete_one({"_id": doc_id(collection, cell or self.cfg.cell, None, *key)}).deleted_count > 0
 
     def replace_by_id(self, collection: str, _id: Any, doc: dict[str, Any], cell: str | None = None) -> None:
-        """Replace (or re-create) the document with this _id: the embedded docstore filters on
-        _id far faster than on other fields, which it reads out of every document's JSON."""
+        """Replace (or re-create) the document with this _id."""
         self.db[collection].replace_one({"_id": _id}, self._body(doc, cell), upsert=True)
 
     def replace_all(self, collection: str, docs: list[dict[str, Any]], cell: str | None = None,
@@ -173,13 +249,13 @@ class Store:
         for k, d in current.items():
             if previous is None or previous.get(k) != d:
                 self.upsert(collection, d, cell)
-        if previous is None:
+        if previous is None:  # a scan of the collection, but once (it holds no results)
             for old in self.db[collection].find({"cell": cell}, {k: 1 for k in key}):
                 if tuple(old.get(k) for k in key) not in current:
                     self.db[collection].delete_one({"_id": old["_id"]})
         else:
             for k in previous.keys() - current.keys():
-                self.db[collection].delete_one({"cell": cell, **dict(zip(key, k))})
+                self.delete(collection, *k, cell=cell)
         return current
 
     def find(self, collection: str, filt: dict[str, Any] | None = None, cell: str | None = None,
@@ -194,6 +270,13 @@ class Store:
         if limit:
             cur = cur.limit(limit)
         return list(cur)
+
+    def scan(self, collection: str, filt: dict[str, Any] | None = None, cell: str | None = None,
+             projection: dict[str, int] | None = None, batch_size: int = 2000) -> Iterator[dict[str, Any]]:
+        """Every document of the cell matching filt, streamed in batches. A scan of the whole
+        collection on the embedded store: for exports and full refits, never a hot path."""
+        yield from self.db[collection].find({"cell": cell or self.cfg.cell, **(filt or {})}, projection,
+                                            batch_size=batch_size)
 
     def count(self, collection: str, filt: dict[str, Any] | None = None, cell: str | None = None) -> int:
         return self.db[collection].count_documents({"cell": cell or self.cfg.cell, **(filt or {})})

@@ -3,7 +3,12 @@ stored (incremental normal equations), recomputes on request, and renders charts
 
 Results arrive on hrc/<cell>/results/stored; a result is counted once by its idempotency key.
 Incremental updates serve `paper` and `bayes` without outlier removal; for `rate` or with
-outlier removal each change triggers a (coalesced) batch refit from the store instead.
+outlier removal each change triggers a (coalesced) batch refit of the results held in memory.
+
+The service holds the fields it fits of every result of its cell in memory, so nothing it does
+per result, per chart or per check reads the results collection. Reading them all (a scan of the
+collection on the embedded store, streamed) happens at start, on an explicit recompute, and when
+the cell's result counter shows results it never heard of (an announcement lost).
 """
 from __future__ import annotations
 
@@ -22,10 +27,9 @@ from . import IncrementalFit, InvalidResultError, fit
 
 log = logging.getLogger("statistics")
 
-COUNT_SHARE = 20  # a reconcile check waits at least this many times its count's duration
 CHART_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
-RESULT_FIELDS = {"_id": 1, "idempotency_key": 1, "name": 1, "agent": 1, "outcome": 1, "recipe": 1, "t_start": 1,
-                 "t_end": 1}
+FIT_FIELDS = ("name", "agent", "outcome", "recipe", "t_start", "t_end")
+RESULT_FIELDS = {"_id": 1, "idempotency_key": 1, **{f: 1 for f in FIT_FIELDS}}
 
 
 class StatisticsService:
@@ -34,7 +38,7 @@ class StatisticsService:
         self.method, self.outliers = cfg.statistics_method, cfg.statistics_outliers
         self._lock = threading.RLock()
         self._inc = IncrementalFit()
-        self._seen: set[str] = set()
+        self._seen: dict[str, dict[str, Any]] = {}  # idempotency key -> the result's FIT_FIELDS
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
         self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
         self._dirty = threading.Event()
@@ -60,7 +64,10 @@ class StatisticsService:
 
     # -- state --------------------------------------------------------------------
     def _results(self) -> list[dict[str, Any]]:
-        return self.store.find(st.TASK_RESULTS, projection=RESULT_FIELDS, sort=[("t_start", 1), ("_id", 1)])
+        """Every result of the cell, in time order, from memory."""
+        with self._lock:
+            docs = list(self._seen.values())
+        return sorted(docs, key=lambda d: d["t_start"])
 
     def _rebuild_when_store_up(self) -> None:
         while not self._stop.is_set():
@@ -72,19 +79,19 @@ class StatisticsService:
                 self._stop.wait(1.0)
 
     def rebuild(self) -> int:
-        """Incremental state from every stored result of the cell (at start, and on recompute).
-        Results announced meanwhile are kept aside and added after, so none is missed."""
+        """Incremental state from every stored result of the cell (a streamed scan: at start, on
+        recompute, after a lost announcement). Results announced meanwhile are kept aside and
+        added after, so none is missed."""
         with self._lock:
             self._during_rebuild = []
         try:
-            docs = self._results()
+            inc, seen = IncrementalFit(), {}
+            for d in self.store.scan(st.TASK_RESULTS, projection=RESULT_FIELDS):
+                self._add(inc, seen, d)
         except BaseException:
             with self._lock:
                 self._during_rebuild = None
             raise
-        inc, seen = IncrementalFit(), set()
-        for d in docs:
-            self._add(inc, seen, d)
         with self._lock:
             for d in self._during_rebuild:
                 self._add(inc, seen, d)
@@ -92,16 +99,17 @@ class StatisticsService:
         self._dirty.set()
         return len(seen)
 
-    def _add(self, inc: IncrementalFit, seen: set[str], doc: dict[str, Any]) -> bool:
+    def _add(self, inc: IncrementalFit, seen: dict[str, dict[str, Any]], doc: dict[str, Any]) -> bool:
         key = doc.get("idempotency_key") or str(doc.get("_id"))
         if key in seen:
             return False
+        fields = {k: doc.get(k) for k in FIT_FIELDS}
         try:
-            inc.add({k: doc[k] for k in ("name", "agent", "outcome", "recipe", "t_start", "t_end")})
+            inc.add(fields)
         except InvalidResultError as exc:
             log.warning("result skipped", extra={"key": key, "reason": exc.reason})
             return False
-        seen.add(key)
+        seen[key] = fields
         return True
 
     def on_result(self, doc: dict[str, Any]) -> None:
@@ -139,10 +147,7 @@ class StatisticsService:
     def _write_loop(self) -> None:
         last_full = last_check = time.monotonic()
         behind: int | None = None  # stored results at the last check, when more than were counted
-        # Counting the stored results reads the whole collection on the embedded docstore: the
-        # next check waits at least COUNT_SHARE times as long as the last count took, so checks
-        # take a bounded share of the store, and a random offset keeps the cells of one process
-        # from counting all at once.
+        # A random offset keeps the cells of one process from checking all at once.
         check_every = self.cfg.statistics_reconcile * random.uniform(0.75, 1.25)
         while not self._stop.is_set():
             periods = [p for p in (self.cfg.statistics_schedule, self.cfg.statistics_reconcile) if p]
@@ -156,17 +161,16 @@ class StatisticsService:
                     last_full = now
                     self.rebuild()
                 elif self.cfg.statistics_reconcile and now - last_check >= check_every:
+                    last_check, check_every = now, self.cfg.statistics_reconcile
                     with self._lock:
                         counted = len(self._seen)
-                    stored = self.store.count(st.TASK_RESULTS)
-                    last_check = time.monotonic()
-                    check_every = max(self.cfg.statistics_reconcile, COUNT_SHARE * (last_check - now))
-                    # Results stored a moment ago may still be on their way here: only results
-                    # that were stored one whole period ago and are still not counted (an
-                    # announcement lost), or fewer stored than counted, mean a rebuild. Rebuilding
-                    # at every passing difference would rebuild all the time under load.
-                    if stored < counted or (behind is not None and counted < behind):
-                        log.info("stored results differ from those counted; rebuilding",
+                    stored = self.store.result_count()  # the cell's counter: no count of the collection
+                    # Results stored a moment ago may still be on their way here: only results that
+                    # were stored one whole period ago and are still not counted (an announcement
+                    # lost) mean a rebuild. The counter never runs ahead of the store (it can fall
+                    # short, see Store.insert_results), so a rebuild always catches up with it.
+                    if behind is not None and counted < behind:
+                        log.info("stored results not announced here; rebuilding",
                                  extra={"stored": stored, "counted": counted})
                         self.rebuild()
                         behind = None

@@ -1,10 +1,12 @@
-"""The task manager: turns task requests into executor goals, stamps and stores exactly one
-result per task attempt, and tells the dispatcher.
+"""The task manager: turns task requests into executor goals, stamps one result per task
+attempt, makes it durable in its journal, tells the dispatcher, and stores it behind, exactly once.
 
-Exactly once: the goal id `<recipe>/<task_id>/<attempt>` is the result's idempotency key.
-Every goal sent and not yet answered is kept in a journal file, so a restarted task manager
-asks the executors again (they answer a finished goal again) and loses nothing; a result the
-store cannot take goes to the durable outbox before the feedback is sent.
+Exactly once: the goal id `<recipe>/<task_id>/<attempt>` is the result's idempotency key (and,
+with its cell, its `_id` in the store). Every goal sent and not yet answered is kept in a journal
+file, so a restarted task manager asks the executors again (they answer a finished goal again);
+every result is fsynced into the result journal before the feedback goes out, and written to the
+store in batches behind the dispatch path; once the store has it, `results/stored` announces it
+(to the statistics, and to the dispatcher, which ends a run only when all its results are stored).
 """
 from __future__ import annotations
 
@@ -20,11 +22,12 @@ from services.runtime import store as st
 from services.runtime.bus import Bus
 
 from .config import TaskManagerConfig
-from .outbox import Outbox
+from .journal import ResultJournal
 
 log = logging.getLogger("task_manager")
 
 DONE_MEMORY = 50_000  # answered goals remembered, to answer a re-sent request at once
+STORE_BATCH = 500     # results per store write
 
 
 def goal_id(req: dict[str, Any]) -> str:
@@ -37,14 +40,16 @@ class TaskManager:
         state = Path(cfg.data_dir) / "task_manager" / cfg.cell
         state.mkdir(parents=True, exist_ok=True)
         self.journal_path = state / "pending.json"
-        self.outbox = Outbox(state / "outbox.jsonl")
+        self.results = ResultJournal(state / "results.jsonl", legacy_outbox=state / "outbox.jsonl")
         self._lock = threading.RLock()
         self.pending: dict[str, dict[str, Any]] = self._load_journal()
+        for doc in self.results.unstored():  # answered already; only its store write is left
+            self.pending.pop(doc["idempotency_key"], None)
         self.done: OrderedDict[str, dict[str, Any]] = OrderedDict()
         self.properties: dict[str, dict[str, Any]] = {}
         self._stop = threading.Event()
         self._wake = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, name="outbox", daemon=True)
+        self._writer = threading.Thread(target=self._store_loop, name="store-writer", daemon=True)
         self._refresher = threading.Thread(target=self._refresh_loop, name="properties", daemon=True)
         self._journal_dirty = threading.Event()
         self._journaler = threading.Thread(target=self._journal_loop, name="journal", daemon=True)
@@ -52,12 +57,12 @@ class TaskManager:
     # -- wiring -------------------------------------------------------------------
     def start(self) -> None:
         self.refresh_properties()
-        for doc in self.outbox.items():
+        for doc in self.results.unstored():
             self._remember(doc["idempotency_key"], self._feedback_of(doc))
         b = self.bus
         b.subscribe(b.key("task", "*", "request"), "task_request", lambda k, m: self.on_request(m))
         b.subscribe(b.key("executor", "*", "result"), "executor_result", lambda k, m: self.on_result(k, m))
-        self._flusher.start()
+        self._writer.start()
         self._refresher.start()
         self._journaler.start()
         with self._lock:
@@ -69,8 +74,10 @@ class TaskManager:
         self._stop.set()
         self._wake.set()
         self._journal_dirty.set()
-        self._flusher.join(timeout=2)
+        self._writer.join(timeout=3)  # stores what it can meanwhile; the rest waits in the journal
         self._journaler.join(timeout=2)
+        if not self._writer.is_alive():
+            self.results.close()
 
     # -- journal of goals in flight ---------------------------------------------------
     def _load_journal(self) -> dict[str, dict[str, Any]]:
@@ -166,10 +173,9 @@ class TaskManager:
 
     def _stored_result(self, gid: str) -> dict[str, Any] | None:
         try:
-            docs = self.store.find(st.TASK_RESULTS, {"idempotency_key": gid}, limit=1)
-            return docs[0] if docs else None
+            return self.store.get(st.TASK_RESULTS, gid)
         except st.StoreUnavailable:
-            return None  # the outbox copy, if any, is already in self.done
+            return None  # the journal's copy, if any, is already in self.done
 
     def _send_goal(self, entry: dict[str, Any]) -> None:
         self.bus.publish(self.bus.key("executor", entry["goal"]["agent"], "goal"), entry["goal"])
@@ -199,49 +205,48 @@ class TaskManager:
         }
         if res.get("reason"):
             doc["reason"] = res["reason"]
-        new = self._store(doc)
+        self.results.append(doc)  # durable before anyone hears of it
         fb = self._feedback_of(doc)
         with self._lock:
             self.pending.pop(gid, None)
             self._remember(gid, fb)
         self._publish_feedback(fb)
-        self._save_journal()
-        if new:  # the statistics hear of it after the dispatcher, which waits for it
-            self._announce(doc)
-
-    def _store(self, doc: dict[str, Any]) -> bool:
-        """Into the store, or, if it is down, the outbox: either way durable before feedback.
-        True if the store took it just now (the outbox announces what it flushes itself)."""
-        if len(self.outbox) == 0:  # keep order: while the outbox has items, new ones queue behind
-            try:
-                inserted, _ = self.store.insert_results([doc], self.cfg.cell)
-                return bool(inserted)
-            except st.StoreUnavailable:
-                log.warning("store unreachable; result kept in the outbox", extra={"goal_id": doc["idempotency_key"]})
-        self.outbox.append(doc)
         self._wake.set()
-        return False
+        self._save_journal()
+
+    # -- the store, behind ------------------------------------------------------------------
+    def _store_loop(self) -> None:
+        """Journaled results into the store, in batches, in arrival order. A result the store
+        has already (an earlier attempt of ours that crashed before marking it) is a duplicate,
+        never a second copy; either way it is announced once stored: the statistics count each
+        idempotency key once, and the dispatcher waits for the announcement to end a run."""
+        down = False
+        while True:
+            batch = self.results.unstored(STORE_BATCH)
+            if not batch:
+                if self._stop.is_set():
+                    return
+                self._wake.wait(self.cfg.tm_outbox_retry)
+                self._wake.clear()
+                continue
+            try:
+                self.store.insert_results(batch, self.cfg.cell)
+            except st.StoreUnavailable:
+                if not down:
+                    log.warning("store unreachable; results kept in the journal", extra={"results": len(batch)})
+                    down = True
+                if self._stop.wait(self.cfg.tm_outbox_retry):
+                    return  # what is left is in the journal for the next start
+                continue
+            if down:
+                log.info("store reachable again; journal flushed", extra={"results": len(batch)})
+                down = False
+            for d in batch:
+                self._announce(d)
+            self.results.mark_stored([d["idempotency_key"] for d in batch])
 
     def _announce(self, doc: dict[str, Any]) -> None:
         self.bus.publish(self.bus.key("results", "stored"), {"result": doc})
-
-    def _flush_loop(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(self.cfg.tm_outbox_retry)
-            self._wake.clear()
-            items = self.outbox.items()
-            if not items:
-                continue
-            try:
-                inserted, _ = self.store.insert_results(items, self.cfg.cell)
-            except st.StoreUnavailable:
-                continue
-            new = set(inserted)
-            for d in items:
-                if d["idempotency_key"] in new:
-                    self._announce(d)
-            self.outbox.remove({d["idempotency_key"] for d in items})
-            log.info("outbox flushed", extra={"results": len(items), "new": len(new)})
 
     # -- feedback ----------------------------------------------------------------------------
     @staticmethod

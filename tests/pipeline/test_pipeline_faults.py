@@ -3,6 +3,8 @@ SIGKILL and restarted (as the supervisor would), the store down for 30 s. The pl
 and every result is stored exactly once."""
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import pytest
@@ -76,4 +78,30 @@ def test_dispatcher_killed_right_after_accepting_a_plan(pipeline):
     time.sleep(0.5)
     procs["dispatcher"].start()
     assert events.wait_for(plan["recipe"], timeout=60)["event"] == "finished"
+    assert len(check_results(store, plan)) == 24
+
+
+def test_task_manager_killed_between_journal_and_store_write(pipeline, docstore):
+    """A result is durable in the task manager's journal before the store has it: with the store
+    paused, finished tasks wait in the journal; killed -9 then and restarted, the task manager
+    stores each of them once, and the plan completes."""
+    bus, store, events, procs = pipeline
+    plan = mosaic_plan("kill-before-store")
+    submit(bus, plan)
+    wait_until(lambda: results_so_far(store, plan["recipe"]) >= 4, 20, what="plan under way")
+
+    def finished_tasks() -> int:
+        events.wait_for(plan["recipe"], kinds=("task_finished",), timeout=5)  # takes in what came
+        return sum(e["event"] == "task_finished" and e["recipe"] == plan["recipe"] for e in events.events)
+
+    os.killpg(docstore["proc"].pid, signal.SIGSTOP)
+    try:
+        # tasks go on finishing meanwhile: their results reach the journal, not the store
+        paused_at = finished_tasks()
+        wait_until(lambda: finished_tasks() >= paused_at + 2, 20, what="tasks finished with the store paused")
+        procs["task_manager"].kill9()
+        procs["task_manager"].start()
+    finally:
+        os.killpg(docstore["proc"].pid, signal.SIGCONT)
+    assert events.wait_for(plan["recipe"], timeout=90)["event"] == "finished"
     assert len(check_results(store, plan)) == 24
