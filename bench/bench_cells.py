@@ -37,8 +37,8 @@ def main() -> None:
 
         def run_cell(cell: str) -> None:
             try:
-                with Bus(cfgs[cell], "bench", wait=30) as bus:
-                    wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
+                with Bus(cfgs[cell], "operator", wait=30) as bus:
+                    wait_alive(bus, ["dispatcher", "task_manager", "executor", "hmi-human_right_arm"])
                     run_random_plans(bus, random.Random(cell), f"{cell}-p", plans_per_cell, 600)
             except (Exception, SystemExit) as exc:  # wait_alive exits with SystemExit
                 failures.append((cell, repr(exc)))

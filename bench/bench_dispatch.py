@@ -29,11 +29,11 @@ def main() -> None:
     args = ap.parse_args()
     with bench_stack(("dispatcher", "task_manager"), lambda cfg: [scripted_executor(cfg, SCRIPTED_AGENTS="ur5_on_guide")],
                      cell="bench") as cfg:
-        with Store(cfg) as store, Bus(cfg, "bench") as bus:
+        with Store(cfg) as store, Bus(cfg, "operator") as bus:
             store.ensure_indexes()
             store.upsert("task_properties", {"name": "pick_orange_box", "type": "pick", "agent": ["ur5_on_guide"],
                                              "goal": ["orange_box"], "description": ""})
-            wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
+            wait_alive(bus, ["dispatcher", "task_manager", "executor"])
             events: queue.Queue = queue.Queue()
             bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put((time.perf_counter(), m)))
             time.sleep(0.5)

@@ -1,5 +1,9 @@
 """Test harness: a real Zenoh router and a real MongoDB-wire docstore (FerretDB), started
-once per session on free ports, and helpers to run real service processes against them."""
+once per session on free ports, and helpers to run real service processes against them.
+
+The router authenticates every client and enforces the access rules of
+services.runtime.access, as in production: each process is on the bus as its own identity
+(a service as its name) with the password the router made in the session's credentials folder."""
 from __future__ import annotations
 
 import os
@@ -18,6 +22,9 @@ SHARED = Path(os.environ.get("HRC_SHARED_DIR", REPO.parent / "shared"))
 SAFETY_AREAS = SHARED / "data" / "safety_areas"
 DOCSTORE_BIN = REPO / "deploy" / "docstore" / "bin" / "docstore"
 CHROMIUM = Path(os.environ.get("HRC_CHROMIUM", "/usr/bin/chromium"))
+# The humans of every test cell (services.runtime.access names their HMIs' keys): two, so that
+# two HMIs can run in one plan.
+HUMANS = ("human_right_arm", "human_left_arm")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-quic", "--no-first-run", "--disable-component-update", "--disable-sync"]
 
@@ -84,11 +91,18 @@ def logdir(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def router(logdir):
+def bus_env(tmp_path_factory) -> dict[str, str]:
+    """What every test process needs to be on the bus: the credentials folder (filled by the
+    router at its start) and the cell's humans."""
+    return {"HRC_CREDENTIALS_DIR": str(tmp_path_factory.mktemp("credentials")), "HRC_HUMANS": ",".join(HUMANS)}
+
+
+@pytest.fixture(scope="session")
+def router(logdir, bus_env):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = Proc([sys.executable, "-m", "services.hrc.main", "router"],
-                {"HRC_ZENOH_LISTEN": endpoint}, logdir / "router.log")
+                {"HRC_ZENOH_LISTEN": endpoint, **bus_env}, logdir / "router.log")
     wait_port(port, proc.p)
     yield endpoint
     proc.stop()
@@ -108,10 +122,11 @@ def docstore(logdir, tmp_path_factory):
 
 
 @pytest.fixture
-def stack_env(router, docstore) -> dict[str, str]:
+def stack_env(router, docstore, bus_env) -> dict[str, str]:
     """Environment for one test: its own cell and database, so tests never see each other's data."""
     tag = uuid.uuid4().hex[:10]
     return {
+        **bus_env,
         "HRC_ZENOH_CONNECT": router,
         "HRC_ZENOH_MODE": "client",
         "HRC_MONGO_URL": docstore["url"],

@@ -217,7 +217,9 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     @app.post("/task-results", tags=["task results"], dependencies=[Depends(writer)])
     def add_results(docs: list[Any] = Body(..., max_length=10000), cell: Optional[str] = Cell()) -> dict[str, Any]:
         """Store results in bulk. Each is validated; a result whose idempotency key (or, for
-        imports, _id/content) is already stored is reported as a duplicate, not stored again."""
+        imports, _id/content) is already stored is reported as a duplicate, not stored again.
+        Like imported ones, they reach the statistics by its reconcile pass: only the task
+        manager announces stored results on the bus (services.runtime.access)."""
         valid = []
         for i, d in enumerate(docs):
             d = checked("task_result", d, f"item {i}")
@@ -225,12 +227,6 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
                 raise HTTPException(422, f"item {i}: t_end is before t_start")
             valid.append({k: v for k, v in d.items() if k != "cell"})
         inserted, duplicates = store.insert_results(valid, cell_of(cell))
-        bus = app.state.bus
-        if bus and inserted:
-            by_key = {st.result_key(d): d for d in valid}
-            for k in inserted:
-                doc = {**by_key[k], "cell": cell_of(cell), "idempotency_key": k}
-                bus.publish(f"hrc/{cell_of(cell)}/results/stored", {"result": doc})
         return {"inserted": len(inserted), "duplicates": duplicates}
 
     # -- learned statistics -----------------------------------------------------

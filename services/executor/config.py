@@ -11,9 +11,6 @@ class ExecutorConfig(RuntimeConfig):
     executor_robot: str = Field("ur5_on_guide", description="the robot agent served on executor/<robot>/…")
     executor_human: str = Field("human_right_arm",
                                 description="the simulated human served on sim/<human>/… ('' for none)")
-    executor_human_prefix: str = Field("sim", pattern="^(sim|executor)$",
-                                       description="`sim`: the HMI forwards human tasks (simulation mode); "
-                                                   "`executor`: serve the human's executor keys directly (no HMI)")
     sim_seed: int = 0
     sim_epoch: float = Field(default_factory=time.time, description="epoch of sim time 0 in result stamps")
     sim_config: str = Field("", description="cell geometry file (default sim/cell.yaml)")

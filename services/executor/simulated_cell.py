@@ -34,7 +34,7 @@ class SimulatedCell:
         self.cell = Cell(cfg.sim_config or None, seed=cfg.sim_seed, epoch=cfg.sim_epoch)
         self.prefix = {cfg.executor_robot: "executor"}
         if cfg.executor_human:
-            self.prefix[cfg.executor_human] = cfg.executor_human_prefix
+            self.prefix[cfg.executor_human] = "sim"  # the human's own keys are its HMI's (access.GRANTS)
         self.inbox: queue.Queue = queue.Queue()
         self.running: dict[str, dict[str, Any]] = {}      # agent -> goal
         self.waiting: dict[str, list[dict[str, Any]]] = {a: [] for a in self.prefix}

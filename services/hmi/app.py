@@ -17,8 +17,9 @@ from starlette.concurrency import run_in_threadpool
 
 from services.runtime import bus as busmod
 from services.runtime import store as st
+from services.runtime.access import hmi_identity
 
-from .auth import COOKIE, Auth, load_secret
+from .auth import Auth, cookie_name, load_secret
 from .config import HmiConfig
 from .durable import StateFile
 from .events import Broadcaster
@@ -70,6 +71,7 @@ def data_paths(cfg: HmiConfig) -> tuple[Path, Path]:
 
 def create_app(cfg: HmiConfig) -> FastAPI:
     state_path, key_path = data_paths(cfg)
+    cookie = cookie_name(cfg.hmi_agent)
     broadcaster = Broadcaster()
     auth = Auth(cfg.hmi_pin, load_secret(key_path), cfg.hmi_session_hours * 3600, cfg.hmi_login_attempts)
     store = st.Store(cfg, timeout_ms=cfg.hmi_store_timeout_ms)
@@ -90,7 +92,7 @@ def create_app(cfg: HmiConfig) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         broadcaster.bind(asyncio.get_running_loop())
-        bus = busmod.Bus(cfg, "hmi")
+        bus = busmod.Bus(cfg, hmi_identity(cfg.hmi_agent))
         app.state.bus = bus
 
         def publish(key: str, message: dict[str, Any], schema: str) -> None:
@@ -144,7 +146,7 @@ def create_app(cfg: HmiConfig) -> FastAPI:
         return request.client.host if request.client else "?"
 
     def operator(request: Request) -> None:
-        if not auth.authorized(request.cookies.get(COOKIE), request.headers.get("authorization")):
+        if not auth.authorized(request.cookies.get(cookie), request.headers.get("authorization")):
             raise HTTPException(401, "operator PIN required: log in at / or send `Authorization: Bearer <token>`")
 
     @app.get("/health", tags=["service"])
@@ -175,14 +177,14 @@ def create_app(cfg: HmiConfig) -> FastAPI:
         auth.succeeded(client)
         token, expires = auth.issue()
         response = JSONResponse({"token": token, "expires": expires, "auth_required": True})
-        response.set_cookie(COOKIE, token, max_age=int(cfg.hmi_session_hours * 3600), httponly=True,
+        response.set_cookie(cookie, token, max_age=int(cfg.hmi_session_hours * 3600), httponly=True,
                             samesite="strict", secure=request.url.scheme == "https", path="/")
         return response
 
     @app.post("/api/logout", tags=["operator"])
     def logout() -> Response:
         response = JSONResponse({"logged_out": True})
-        response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
+        response.delete_cookie(cookie, path="/", httponly=True, samesite="strict")
         return response
 
     @app.get("/api/state", tags=["operator"], dependencies=[Depends(operator)])

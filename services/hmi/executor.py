@@ -50,7 +50,7 @@ class HumanExecutor:
             "cancel": f"{base}/executor/{self.agent}/cancel",
             "progress": f"{base}/executor/{self.agent}/progress",
             "result": f"{base}/executor/{self.agent}/result",
-            "hmi_event": f"{base}/hmi/event",
+            "hmi_event": f"{base}/hmi/{self.agent}/event",
             "sim_goal": f"{base}/sim/{self.agent}/goal",
             "sim_cancel": f"{base}/sim/{self.agent}/cancel",
             "sim_progress": f"{base}/sim/{self.agent}/progress",

@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from services.runtime.access import OPERATOR
 from services.runtime.config import ConfigError, RuntimeConfig
 
 app = typer.Typer(help="coworkcell: learn task durations and human-robot synergies, plan shared work.",
@@ -51,38 +52,59 @@ _mount_optional("sim.cli", "sim", "The simulated workcell: coupling table, rende
 
 @app.command()
 def router() -> None:
-    """Run a Zenoh router (a Python session in router mode) on HRC_ZENOH_LISTEN."""
+    """Run a Zenoh router (a Python session in router mode) on HRC_ZENOH_LISTEN, with
+    user/password authentication and the access control of services.runtime.access."""
+    import json
+
     import zenoh
 
-    from services.runtime.bus import zenoh_config
+    from services.runtime import access
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
     from .stack import router_endpoint
 
     cfg = config()
-    cfg = cfg.model_copy(update={"zenoh_mode": "router", "zenoh_listen": router_endpoint(cfg)})
+    endpoint = router_endpoint(cfg)
     log = setup_logging("router", cfg.log_level)
     stop = stop_event()
     try:
-        session = zenoh.open(zenoh_config(cfg))
+        roster = access.Roster.of(cfg)
+        dictionary = access.ensure_credentials(cfg.credentials_path, roster)
+    except (ValueError, OSError) as exc:
+        fail(f"cannot set up the bus credentials in {cfg.credentials_path}: {exc}")
+    zc = zenoh.Config()
+    for key, value in access.router_config(roster, [endpoint], str(dictionary.resolve())).items():
+        zc.insert_json5(key, json.dumps(value))
+    try:
+        session = zenoh.open(zc)
     except zenoh.ZError as exc:
-        fail(f"cannot open the router on {cfg.zenoh_listen}: {exc}")
+        fail(f"cannot open the router on {endpoint}: {exc}")
     with session:
-        log.info("router listening", extra={"endpoint": cfg.zenoh_listen})
+        log.info("router listening", extra={"endpoint": endpoint, "credentials": str(cfg.credentials_path)})
         stop.wait()
 
 
-def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str]):
-    """A supervisor for the stack, its children started; exits with a clear line if it cannot."""
+def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str],
+           component_env: dict[str, dict[str, str]] | None = None):
+    """A supervisor for the stack, its children started; exits with a clear line if it cannot.
+    Every identity's bus credentials are made on first start (the router and the services read
+    them from the credentials folder)."""
+    from services.runtime import access
+
     from . import stack
     from .supervisor import Supervisor
 
     if docstore and not stack.DOCSTORE_BIN.exists():
         fail(f"{stack.DOCSTORE_BIN} is missing: build it with `make docstore` (or pass --no-docstore)")
-    comps = stack.components(cfg, router, docstore, names)
+    try:
+        access.ensure_credentials(cfg.credentials_path, access.Roster.of(cfg))
+    except (ValueError, OSError) as exc:
+        fail(f"cannot set up the bus credentials in {cfg.credentials_path}: {exc}")
+    comps = stack.components(cfg, router, docstore, names, int(os.environ.get("HRC_HMI_PORT", "8080")))
     for c in comps:
         c.env.update(extra_env)
+        c.env.update((component_env or {}).get(c.name, {}))
     data = Path(cfg.data_dir)
     sup = Supervisor(comps, data / "logs", data / "stack.json")
     try:
@@ -90,7 +112,8 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
     except RuntimeError as exc:
         sup.stop()
         fail(str(exc), 1)
-    err.print(f"stack starting: {', '.join(names)} (logs in {data / 'logs'})")
+    err.print(f"stack starting: {', '.join(c.name for c in comps if not c.infra)} (logs in {data / 'logs'}, "
+              f"bus credentials in {cfg.credentials_path})")
     return sup
 
 
@@ -98,7 +121,7 @@ def _wait_alive(cfg: RuntimeConfig, names, sup, stop, timeout: float = 60.0) -> 
     from services.runtime.bus import Bus
 
     deadline = time.monotonic() + timeout
-    with Bus(cfg, "hrc-wait") as bus:
+    with Bus(cfg, OPERATOR) as bus:
         while not stop.is_set():
             sup.poll()
             missing = set(names) - bus.alive_services(0.5)
@@ -127,13 +150,11 @@ def up(
     if unknown:
         fail(f"unknown service(s): {', '.join(unknown)}; known: {', '.join(stack.SERVICES)}")
     setup_logging("supervisor", cfg.log_level)
-    extra_env = {}
+    pins = {}
     if "hmi" in names and not os.environ.get("HRC_HMI_PIN") and os.environ.get("HRC_HMI_MODE", "operator") == "operator":
-        # A local run without a configured PIN gets a fresh one, shown once here.
-        extra_env["HRC_HMI_PIN"] = f"{secrets.randbelow(10**6):06d}"
-        err.print(f"HMI operator PIN for this run: {extra_env['HRC_HMI_PIN']} (set HRC_HMI_PIN to choose one)")
+        pins = _hmi_pins(cfg)
     stop = stop_event()
-    sup = _stack(cfg, names, router, docstore, extra_env)
+    sup = _stack(cfg, names, router, docstore, {}, {identity: {"HRC_HMI_PIN": pin} for identity, pin in pins.items()})
     try:
         if import_path is not None:
             _import_when_up(cfg, import_path, stop, sup)
@@ -143,6 +164,24 @@ def up(
         sup.stop()
         fail(str(exc), 1)
     sup.stop()
+
+
+def _hmi_pins(cfg: RuntimeConfig) -> dict[str, str]:
+    """Each HMI's operator PIN (one per human), made on first start in the credentials folder
+    and shown here; HRC_HMI_PIN sets one PIN for all instead."""
+    from services.runtime import access
+
+    from .stack import alive_names
+
+    base = int(os.environ.get("HRC_HMI_PORT", "8080"))
+    pins = {}
+    for i, identity in enumerate(alive_names(cfg, ("hmi",))):
+        path = cfg.credentials_path / f"{identity}.pin"
+        pins[identity] = access.read_secret(path) or f"{secrets.randbelow(10**6):06d}"
+        access.write_secret(path, pins[identity])
+        err.print(f"HMI of {identity.removeprefix('hmi-')}: http://127.0.0.1:{base + i}/ PIN {pins[identity]} "
+                  f"(in {path}; set HRC_HMI_PIN to choose one)")
+    return pins
 
 
 def _import_when_up(cfg: RuntimeConfig, path: Path, stop, sup) -> None:
@@ -177,8 +216,8 @@ def _simulated_stack(cfg: RuntimeConfig, console, stop):
     from . import stack
 
     try:
-        with Bus(cfg, "experiment") as bus:
-            running = set(stack.SERVICES) <= bus.alive_services(1.0)
+        with Bus(cfg, OPERATOR) as bus:
+            running = set(stack.alive_names(cfg)) <= bus.alive_services(1.0)
     except zenoh.ZError:  # no router: no stack yet
         running = False
     if running:
@@ -186,7 +225,7 @@ def _simulated_stack(cfg: RuntimeConfig, console, stop):
         return None
     sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""})
     try:
-        _wait_alive(cfg, stack.SERVICES, sup, stop)
+        _wait_alive(cfg, stack.alive_names(cfg), sup, stop)
     except RuntimeError as exc:
         sup.stop()
         fail(str(exc), 1)
@@ -243,7 +282,7 @@ def experiment_learn(
         fail(f"unknown method {method!r}; expected paper, bayes or rate")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
+        with Bus(cfg, OPERATOR) as bus, Store(cfg) as store:
             camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method)
             console.print(exp.durations_table(camp.durations))
             console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
@@ -287,7 +326,7 @@ def experiment_compare(
         fail(f"cannot read the goal {goal_path}: {exc.strerror or exc}")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
+        with Bus(cfg, OPERATOR) as bus, Store(cfg) as store:
             if not store.count(st.TASK_SYNERGIES):
                 console.print(f"no synergies in the store for cell {cfg.cell}: learning them from {learn_plans} "
                               "random plans")
@@ -314,12 +353,12 @@ def status(
 
     from services.runtime.bus import Bus
 
-    from .stack import SERVICES
+    from .stack import alive_names
 
     cfg = config()
-    wanted = [s for s in (expect.split(",") if expect else SERVICES) if s]
+    wanted = [s for s in (expect.split(",") if expect else alive_names(cfg)) if s]
     try:
-        with Bus(cfg, "hrc-status") as bus:
+        with Bus(cfg, OPERATOR) as bus:
             alive = bus.alive_services(timeout)
     except zenoh.ZError as exc:
         fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}", 1)

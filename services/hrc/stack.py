@@ -1,5 +1,6 @@
 """What `hrc up` runs: the Zenoh router, the embedded docstore and every service, each as
-the same command its compose.yaml container runs (`python -m services.<name>`)."""
+the same command its compose.yaml container runs (`python -m services.<name>`), and each as
+its own identity on the bus (one HMI per human agent)."""
 from __future__ import annotations
 
 import sys
@@ -7,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
+from services.runtime.access import hmi_identity
 from services.runtime.config import REPO_ROOT, RuntimeConfig
 
 # Services started by `hrc up`, in start order; each is `python -m services.<name>`.
@@ -41,8 +43,15 @@ def router_endpoint(cfg: RuntimeConfig) -> str:
     return (cfg.endpoints(cfg.zenoh_listen) or cfg.endpoints(cfg.zenoh_connect) or ["tcp/127.0.0.1:7447"])[0]
 
 
+def alive_names(cfg: RuntimeConfig, services: tuple[str, ...] = SERVICES) -> list[str]:
+    """The liveliness names (= identities) of `services`: `hmi` is one HMI per human."""
+    return [n for s in services for n in ([hmi_identity(h) for h in cfg.human_list()] if s == "hmi" else [s])]
+
+
 def components(cfg: RuntimeConfig, with_router: bool = True, with_docstore: bool = True,
-               services: tuple[str, ...] = SERVICES) -> list[Component]:
+               services: tuple[str, ...] = SERVICES, hmi_port: int = 8080) -> list[Component]:
+    """The router and docstore (infrastructure) and the services; the HMI of the i-th human
+    listens on hmi_port + i."""
     env = cfg.env()
     out: list[Component] = []
     if with_router:
@@ -55,5 +64,12 @@ def components(cfg: RuntimeConfig, with_router: bool = True, with_docstore: bool
         out.append(Component("docstore", [str(DOCSTORE_BIN), "--listen", f"{host}:{port}",
                                           "--data-dir", str(Path(cfg.data_dir) / "docstore")],
                              env, infra=True, port=(host, port)))
-    out.extend(Component(name, service_argv(name), env) for name in services)
+    for name in services:
+        for i, identity in enumerate(alive_names(cfg, (name,))):
+            # Its own identity; an HRC_ZENOH_PASSWORD of the caller's is not inherited: each
+            # service reads its password from the credentials folder.
+            own = {**env, "HRC_ZENOH_USER": identity, "HRC_ZENOH_PASSWORD": ""}
+            if name == "hmi":
+                own.update(HRC_HMI_AGENT=cfg.human_list()[i], HRC_HMI_PORT=str(hmi_port + i))
+            out.append(Component(identity, service_argv(name), own))
     return out

@@ -213,6 +213,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     """Submit the plan, follow it until it ends, print the executed makespan."""
     import zenoh
 
+    from services.runtime.access import OPERATOR
     from services.runtime.bus import Bus, BusError, RemoteError
     from services.runtime.store import StoreUnavailable
 
@@ -227,7 +228,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             typer.echo(f"re-planned ({len(replans)})", err=True)
 
     try:
-        with Bus(cfg, "hrc-plan") as bus:
+        with Bus(cfg, OPERATOR) as bus:
             events = subscribe_events(bus)
             try:
                 reply = bus.request(bus.key("dispatcher", "plan"), doc, timeout=30)

@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import zenoh
 
-from . import schemas
+from . import access, schemas
 from .config import RuntimeConfig
 
 log = logging.getLogger("bus")
@@ -49,7 +49,9 @@ class RequestError(Exception):
         self.reason = reason
 
 
-def zenoh_config(cfg: RuntimeConfig) -> zenoh.Config:
+def zenoh_config(cfg: RuntimeConfig, identity: str = "") -> zenoh.Config:
+    """A session's configuration; a client or peer authenticates as `identity` when it has a
+    password (HRC_ZENOH_PASSWORD, else its file in the credentials folder)."""
     zc = zenoh.Config()
     zc.insert_json5("mode", json.dumps(cfg.zenoh_mode))
     zc.insert_json5("scouting/multicast/enabled", "false")
@@ -62,6 +64,9 @@ def zenoh_config(cfg: RuntimeConfig) -> zenoh.Config:
         zc.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         zc.insert_json5("listen/endpoints", json.dumps(listen))
+    auth = access.client_auth(cfg.credentials_path, identity, cfg.zenoh_password) if identity else None
+    if auth and cfg.zenoh_mode != "router":
+        zc.insert_json5("transport/auth/usrpwd", json.dumps(auth))
     return zc
 
 
@@ -77,20 +82,25 @@ class Bus:
     """A service's Zenoh session. Use as a context manager so the session is always closed."""
 
     def __init__(self, cfg: RuntimeConfig, service: str, wait: float = 0.0, stop: threading.Event | None = None):
-        """wait: seconds to keep trying while no router answers (a service starting beside
-        its router); 0 fails at once with zenoh.ZError, as does `stop` being set meanwhile
-        (a service told to stop while it waits)."""
+        """The session authenticates as HRC_ZENOH_USER, else as `service` (its identity on the
+        bus, services.runtime.access). wait: seconds to keep trying while no router answers (a
+        service starting beside its router); 0 fails at once with zenoh.ZError, as does `stop`
+        being set meanwhile (a service told to stop while it waits)."""
         self.cfg = cfg
         self.service = service
+        self.identity = cfg.zenoh_user or service
         self.prefix = f"hrc/{cfg.cell}"
         deadline = time.monotonic() + wait
         while True:
             try:
-                self._session = zenoh.open(zenoh_config(cfg))
+                self._session = zenoh.open(zenoh_config(cfg, self.identity))
                 break
-            except zenoh.ZError:
+            except zenoh.ZError as exc:
                 if time.monotonic() >= deadline or (stop or threading.Event()).wait(0.2):
-                    raise
+                    # A router refusing the credentials looks just like no router at all.
+                    raise zenoh.ZError(f"{str(exc).split('  at ')[0]} (or the router refused identity "
+                                       f"{self.identity!r}: password from HRC_ZENOH_PASSWORD or "
+                                       f"{access.password_file(cfg.credentials_path, self.identity)})") from None
         self._entities: list[Any] = []
         self._queues: list[queue.Queue] = []
         self._threads: list[threading.Thread] = []

@@ -11,7 +11,7 @@ from services.hrc.experiment import goal_task_properties, run_random_plans
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
-from support.pipeline import SCRIPTED
+from support.pipeline import SCRIPTED, SCRIPTED_ALIVE
 
 CELLS = ["cella", "cellb", "cellc"]
 PLANS_PER_CELL = 2
@@ -32,8 +32,8 @@ def test_three_cells_one_stack(start, stack_env, tmp_path):
 
     def run_cell(cell: str) -> None:
         try:
-            with Bus(cfgs[cell], "test") as bus:
-                wait_until(lambda: {"dispatcher", "task_manager", "statistics", "scripted_executor"}
+            with Bus(cfgs[cell], "operator") as bus:
+                wait_until(lambda: {"dispatcher", "task_manager", "statistics", *SCRIPTED_ALIVE}
                            <= bus.alive_services(0.5), 30, what=f"{cell} alive")
                 run_random_plans(bus, random.Random(cell), f"{cell}-plan", PLANS_PER_CELL, 120)
         except Exception as exc:  # reported below, with the cell

@@ -18,13 +18,14 @@ import pytest
 
 from harness import free_port, wait_until
 from services.hrc.experiment import random_plan, wait_for_end
-from services.hrc.stack import SERVICES
+from services.hrc.stack import alive_names
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
 from services.statistics import fit
 
-VICTIMS = ["dispatcher", "task_manager", "executor", "hmi", "statistics", "planner", "api", "router", "docstore"]
+VICTIMS = ["dispatcher", "task_manager", "executor", "hmi-human_right_arm", "statistics", "planner", "api", "router",
+           "docstore"]
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +40,8 @@ def stack(tmp_path_factory):
                           stdout=open(tmp / "up.log", "wb"), stderr=subprocess.STDOUT, start_new_session=True)
     cfg = RuntimeConfig.from_env({k: v for k, v in env.items() if k.startswith("HRC_")})
     try:
-        with Bus(cfg, "fault-test", wait=30) as bus:
-            wait_until(lambda: set(SERVICES) <= bus.alive_services(0.5), 60, 0.2, what="stack alive")
+        with Bus(cfg, "operator", wait=30) as bus:
+            wait_until(lambda: set(alive_names(cfg)) <= bus.alive_services(0.5), 60, 0.2, what="stack alive")
         yield cfg, tmp, tmp / "hrc" / "stack.json"
     finally:
         os.killpg(up.pid, signal.SIGTERM)
@@ -84,7 +85,7 @@ def test_each_component_killed_mid_plan(stack, logdir, keep_logs_on_failure):
     cfg, tmp, state_file = stack
     rng = random.Random(11)
     rows = []
-    with Bus(cfg, "fault-test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         import queue
         events: queue.Queue = queue.Queue()
         bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))

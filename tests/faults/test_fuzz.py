@@ -1,6 +1,7 @@
 """Fuzzing every key a service subscribes to or answers: random bytes, JSON of the wrong
 shape, mutated valid messages, huge and deeply nested payloads. No service crashes or hangs,
-every query gets an error reply, and the cell still runs a plan afterwards."""
+every query gets an error reply, and the cell still runs a plan afterwards. Each key is sent to
+as the identity the access table lets use it (anything else the router drops)."""
 from __future__ import annotations
 
 import json
@@ -11,9 +12,11 @@ import pytest
 
 from harness import REPO, free_port, wait_port
 from support.fuzzing import GARBAGE, WEIRD, mutate
-from support.pipeline import EventLog, import_properties, submit, wait_alive
+from support.pipeline import HMI, EventLog, import_properties, submit, wait_alive
 from services.runtime import schemas
-from services.runtime.bus import MAX_PAYLOAD, Bus
+from services.runtime.access import OPERATOR, PUBLISH, QUERY
+from services.runtime.bus import MAX_PAYLOAD
+from support.identities import Sessions
 
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
 PER_KEY = 40
@@ -26,7 +29,7 @@ KEYS = {
     f"executor/{ROBOT}/result": ("executor_result", False), f"executor/{HUMAN}/goal": ("executor_goal", False),
     f"executor/{HUMAN}/cancel": ("executor_cancel", False), f"sim/{HUMAN}/goal": ("executor_goal", False),
     f"sim/{HUMAN}/result": ("executor_result", False), f"agent/{ROBOT}/idle": ("agent_idle", False),
-    "results/stored": ("result_stored", False), "hmi/event": ("hmi_event", False),
+    "results/stored": ("result_stored", False), f"hmi/{HUMAN}/event": ("hmi_event", False),
     "plan/fuzz-run/event": ("plan_event", False),
     "dispatcher/plan": ("plan", True), "dispatcher/command": ("plan_command", True),
     "statistics/recompute": ("statistics_request", True), "statistics/chart": ("statistics_chart_request", True),
@@ -68,22 +71,25 @@ def cell(start, stack_env, cfg, tmp_path):
     api = start([sys.executable, "-m", "services.api"], {**env, "HRC_API_PORT": str(api_port)}, "api")
     wait_port(hmi_port, hmi.p)
     wait_port(api_port, api.p)
-    with Bus(cfg, "fuzzer") as bus:
-        wait_alive(bus, ["dispatcher", "task_manager", "executor", "statistics", "planner", "hmi", "api"], 40)
-        yield bus
+    with Sessions(cfg) as sessions:
+        wait_alive(sessions.as_(OPERATOR), ["dispatcher", "task_manager", "executor", "statistics", "planner", HMI,
+                                            "api"], 40)
+        yield sessions
 
 
 def test_fuzz_every_key(cell, capsys):
-    bus = cell
+    sessions = cell
+    bus = sessions.as_(OPERATOR)
     rng = random.Random(1234)
     counts = {}
     for suffix, (schema, query) in KEYS.items():
         key = bus.key(*suffix.split("/"))
+        sender = sessions.for_(QUERY if query else PUBLISH, key)._session
         sent = errors = 0
         for payload in payloads(rng, schema, PER_KEY):
             sent += 1
             if query:
-                replies = list(bus._session.get(key, payload=payload, timeout=30))
+                replies = list(sender.get(key, payload=payload, timeout=30))
                 assert replies, f"no reply from {key} to {payload[:60]!r}"
                 errors += replies[0].err is not None
                 if not is_valid(schema, payload):  # a mutation may happen to be valid; others must fail
@@ -91,10 +97,10 @@ def test_fuzz_every_key(cell, capsys):
                     err = json.loads(replies[0].err.payload.to_bytes())["error"]
                     assert err["code"] == "invalid" and err["reason"], err
             else:
-                bus._session.put(key, payload)
+                sender.put(key, payload)
         counts[suffix] = (sent, errors)
     # every service is still there and the cell still works
-    wait_alive(bus, ["dispatcher", "task_manager", "executor", "statistics", "planner", "hmi", "api"], 20)
+    wait_alive(bus, ["dispatcher", "task_manager", "executor", "statistics", "planner", HMI, "api"], 20)
     events = EventLog(bus)
     plan = {"recipe": "after-fuzz", "tasks": [{"id": "a", "name": "pick_orange_box", "agent": ROBOT},
                                               {"id": "b", "name": "place_orange_box", "agent": ROBOT, "precedence": ["a"]},

@@ -24,7 +24,7 @@ def test_schemathesis_finds_no_server_error(start, stack_env, tmp_path):
     from services.runtime.bus import Bus
     from services.runtime.config import RuntimeConfig
     from harness import wait_until
-    with Bus(RuntimeConfig.from_env(stack_env), "st") as bus:
+    with Bus(RuntimeConfig.from_env(stack_env), "operator") as bus:
         wait_until(lambda: set(SERVICES) - {"hmi"} <= bus.alive_services(0.5), 40,
                    what="services alive")
     st = Path(sys.executable).with_name("schemathesis")

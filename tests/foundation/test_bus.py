@@ -1,5 +1,6 @@
 """The validated bus on a real router: bad messages are rejected with a reason and an error
-notice, bad queries get an error reply, and the service goes on serving."""
+notice, bad queries get an error reply, and the service goes on serving. Each session is one
+of the identities of services.runtime.access, allowed what it does here."""
 from __future__ import annotations
 
 import json
@@ -17,9 +18,9 @@ GOOD_CMD = {"recipe": "run-1", "command": "status"}
 
 def test_subscriber_rejects_bad_messages_and_keeps_serving(cfg):
     got: queue.Queue = queue.Queue()
-    with Bus(cfg, "svc") as svc, Bus(cfg, "peer") as peer:
+    with Bus(cfg, "planner") as svc, Bus(cfg, "dispatcher") as peer, Bus(cfg, "operator") as watcher:
         errors: queue.Queue = queue.Queue()
-        peer._session.declare_subscriber(peer.key("errors", "svc"), lambda s: errors.put(s.payload.to_bytes()))
+        watcher._session.declare_subscriber(peer.key("errors", "planner"), lambda s: errors.put(s.payload.to_bytes()))
         svc.subscribe(svc.key("plan", "*", "event"), "plan_event", lambda key, msg: got.put((key, msg)))
         ok = {"recipe": "run-1", "event": "started", "t": 1.0}
         key = peer.key("plan", "run-1", "event")
@@ -47,7 +48,7 @@ def test_queryable_answers_errors_and_keeps_serving(cfg):
             raise RequestError("not_found", "no such plan run")
         return {"recipe": req["recipe"], "accepted": True}
 
-    with Bus(cfg, "svc") as svc, Bus(cfg, "peer") as peer:
+    with Bus(cfg, "dispatcher") as svc, Bus(cfg, "operator") as peer:
         svc.serve(svc.key("dispatcher", "command"), "plan_command", handler)
         key = peer.key("dispatcher", "command")
         wait_until(lambda: _answers(peer, key), 5, what="queryable up")
@@ -76,20 +77,20 @@ def _answers(bus, key):
 
 
 def test_request_without_server_is_noreply(cfg):
-    with Bus(cfg, "peer") as peer:
+    with Bus(cfg, "operator") as peer:
         with pytest.raises(NoReply):
             peer.request(peer.key("nobody", "here"), {}, timeout=0.3)
 
 
 def test_liveliness_token_follows_the_session(cfg):
-    with Bus(cfg, "watcher") as watcher:
-        with Bus(cfg, "svc-a") as a:
+    with Bus(cfg, "operator") as watcher:
+        with Bus(cfg, "planner") as a:
             a.declare_alive()
-            wait_until(lambda: "svc-a" in watcher.alive_services(0.5), 5, what="token visible")
-        wait_until(lambda: "svc-a" not in watcher.alive_services(0.5), 5, what="token gone after close")
+            wait_until(lambda: "planner" in watcher.alive_services(0.5), 5, what="token visible")
+        wait_until(lambda: "planner" not in watcher.alive_services(0.5), 5, what="token gone after close")
 
 
 def test_outgoing_messages_are_checked_too(cfg):
-    with Bus(cfg, "svc") as svc:
+    with Bus(cfg, "dispatcher") as svc:
         with pytest.raises(schemas.SchemaError):
             svc.publish(svc.key("plan", "r", "event"), {"recipe": "r"}, "plan_event")

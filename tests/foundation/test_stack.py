@@ -12,6 +12,7 @@ import time
 import pytest
 
 from services.hrc.stack import SERVICES
+from services.runtime.access import hmi_identity
 from harness import free_port, wait_until
 
 
@@ -50,16 +51,20 @@ def pids(state_file) -> dict[str, int]:
     return {k: v["pid"] for k, v in json.loads(state_file.read_text())["components"].items()}
 
 
+# One HMI per human: named (on the bus and in the stack) after its human.
+NAMES = [hmi_identity("human_right_arm") if s == "hmi" else s for s in SERVICES]
+
+
 def test_up_status_restart_and_clean_stop(stack):
     up, env, t0, state_file = stack
     wait_until(lambda: status(env).returncode == 0, 20, 0.2, what="every service alive")
-    print(f"all {len(SERVICES)} services alive {time.monotonic() - t0:.1f} s after `hrc up`")
+    print(f"all {len(NAMES)} services alive {time.monotonic() - t0:.1f} s after `hrc up`")
     out = status(env).stdout
-    for name in SERVICES:
+    for name in NAMES:
         assert name in out
     before = pids(state_file)
-    assert set(before) == {"router", "docstore", *SERVICES}
-    for name in SERVICES:
+    assert set(before) == {"router", "docstore", *NAMES}
+    for name in NAMES:
         old = pids(state_file)[name]
         os.kill(old, signal.SIGKILL)
         t = time.monotonic()

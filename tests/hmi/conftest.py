@@ -11,17 +11,22 @@ import httpx
 import pytest
 
 from harness import free_port, wait_port, wait_until
+from services.runtime.access import OPERATOR, PUBLISH, SUBSCRIBE, hmi_identity
+from support.identities import Sessions
 
 PIN = "482916"
 AGENT = "human_right_arm"
 
 
 class BusProbe:
-    """A test-side Bus that records what arrives on the keys it listens to."""
+    """Test-side sessions that record what arrives on the keys they listen to; each key is
+    used as the identity the access table gives it (the task manager's goals, the simulated
+    human's results)."""
 
-    def __init__(self, bus):
-        self.bus = bus
-        self.prefix = bus.prefix
+    def __init__(self, sessions: Sessions):
+        self.sessions = sessions
+        self.bus = sessions.as_(OPERATOR)  # watches liveliness
+        self.prefix = self.bus.prefix
         self._seen: dict[str, list] = collections.defaultdict(list)
         self._cond = threading.Condition()
 
@@ -35,7 +40,7 @@ class BusProbe:
                 self._cond.notify_all()
             if handler:
                 handler(k, msg)
-        self.bus.subscribe(key, schema, record)
+        self.sessions.for_(SUBSCRIBE, key).subscribe(key, schema, record)
 
     def seen(self, key: str) -> list:
         with self._cond:
@@ -55,21 +60,23 @@ class BusProbe:
                 self._cond.wait(left)
 
     def publish(self, key: str, msg, schema: str | None = None) -> None:
-        self.bus.publish(key, msg, schema)
+        self.sessions.for_(PUBLISH, key).publish(key, msg, schema)
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        self.sessions.for_(PUBLISH, key)._session.put(key, payload)
 
 
 @pytest.fixture
 def probe(cfg):
-    from services.runtime.bus import Bus
-
-    with Bus(cfg, "hmi-test") as bus:
-        yield BusProbe(bus)
+    with Sessions(cfg) as sessions:
+        yield BusProbe(sessions)
 
 
 class HmiProcess:
     def __init__(self, start, env, probe):
         self.start_fn, self.env, self.probe = start, env, probe
         self.port = int(env["HRC_HMI_PORT"])
+        self.identity = hmi_identity(env["HRC_HMI_AGENT"])
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc = None
         self.launch()
@@ -78,12 +85,12 @@ class HmiProcess:
         self.proc = self.start_fn([sys.executable, "-m", "services.hmi"], self.env, "hmi")
         wait_port(self.port, self.proc.p)
         # the token is declared after the subscriptions: once the router has it, goals reach us
-        wait_until(lambda: "hmi" in self.probe.bus.alive_services(0.5), 10, what="hmi liveliness token")
+        wait_until(lambda: self.identity in self.probe.bus.alive_services(0.5), 10, what="hmi liveliness token")
         return self
 
     def kill9(self) -> None:
         self.proc.kill9()
-        wait_until(lambda: "hmi" not in self.probe.bus.alive_services(0.5), 10, what="hmi token gone")
+        wait_until(lambda: self.identity not in self.probe.bus.alive_services(0.5), 10, what="hmi token gone")
 
     def client(self, token: str | None = PIN) -> httpx.Client:
         headers = {"Authorization": f"Bearer {token}"} if token else {}

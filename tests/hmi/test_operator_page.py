@@ -58,7 +58,7 @@ def test_pin_live_task_done_next_and_problem(hmi, probe, page, cfg, make_goal, l
     page.click("#login-submit")
     expect(page.locator("#app")).to_be_visible()
     expect(page.locator("#idle")).to_be_visible()
-    cookie = next(c for c in page.context.cookies() if c["name"] == "hmi_session")
+    cookie = next(c for c in page.context.cookies() if c["name"] == "hmi_session_human_right_arm")
     assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
     expect(page.locator("#conn")).to_have_attribute("data-state", "live")
     page.evaluate("window.__no_reload = true")

@@ -16,14 +16,14 @@ PIN = "482916"
 def test_executor_protocol_on_the_bus(hmi, probe, make_goal):
     h = hmi()
     result_key, progress_key = h.goal_key("result"), h.goal_key("progress")
-    errors_key = probe.key("errors", "hmi")
+    errors_key = probe.key("errors", h.identity)
     probe.listen(result_key, "executor_result")
     probe.listen(progress_key, "executor_progress")
     probe.listen(errors_key, "error_reply")
     api = h.client(PIN)
 
     # -- malformed messages on the subscribed keys are rejected with a reason; the service keeps serving
-    probe.bus._session.put(h.goal_key(), b"{not json")
+    probe.put_raw(h.goal_key(), b"{not json")
     probe.publish(h.goal_key(), {"goal_id": "x", "name": "pick_white_box"})          # no agent, no type
     probe.publish(h.goal_key(), {**make_goal("x2"), "colour": "red"})                 # unknown field
     probe.publish(h.goal_key("cancel"), {"goal_id": 7})
@@ -98,7 +98,7 @@ def test_json_endpoints_refuse_bad_input_and_need_the_pin(hmi, probe, make_goal)
         ("post", "/api/login", {"json": {"pin": PIN, "admin": True}}, 422),
         ("post", "/api/logout", {"json": big}, 413),
         ("get", "/api/state", {"headers": {"Authorization": "Bearer nope"}}, 401),
-        ("get", "/api/state", {"headers": {"Authorization": "", "Cookie": "hmi_session=4102444800.abc." + "0" * 64}}, 401),
+        ("get", "/api/state", {"headers": {"Authorization": "", "Cookie": "hmi_session_human_right_arm=4102444800.abc." + "0" * 64}}, 401),
         ("post", "/api/done", {"content": b"{not json", "headers": {"content-type": "application/json"}}, 422),
         ("post", "/api/done", {"json": {}}, 422),
         ("post", "/api/done", {"json": {"goal_id": ""}}, 422),
@@ -130,7 +130,7 @@ def test_json_endpoints_refuse_bad_input_and_need_the_pin(hmi, probe, make_goal)
         assert anon.request(method, path, json=body).status_code == 401, path
     # a session token from /api/login works as cookie and as bearer
     login = anon.post("/api/login", json={"pin": PIN})
-    assert login.status_code == 200 and "hmi_session" in login.cookies
+    assert login.status_code == 200 and "hmi_session_human_right_arm" in login.cookies
     assert "httponly" in login.headers["set-cookie"].lower() and "samesite=strict" in login.headers["set-cookie"].lower()
     assert anon.get("/api/state").status_code == 200  # the cookie jar now holds the session
     with h.client(login.json()["token"]) as bearer:

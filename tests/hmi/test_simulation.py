@@ -67,7 +67,7 @@ def test_simulated_human_answers_through_the_hmi(hmi, probe, page, make_goal):
     probe.publish(h.goal_key(), make_goal("s-1", "pick_blue_box"), "executor_goal")  # queued behind s-0
     wait_until(lambda: (h.state(None)["current"] or {}).get("goal_id") == "s-0", 5, what="s-0 current")
     # malformed answers on the sim keys are rejected; the HMI keeps serving
-    errors_key = probe.key("errors", "hmi")
+    errors_key = probe.key("errors", h.identity)
     probe.listen(errors_key, "error_reply")
     probe.publish(probe.key("sim", "human_right_arm", "result"), {"goal_id": "s-0", "outcome": 3})
     probe.publish(probe.key("sim", "human_right_arm", "progress"), {"goal_id": "s-0", "progress": 1.5})

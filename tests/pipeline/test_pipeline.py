@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from harness import wait_until
-from support.pipeline import (HUMAN, ROBOT, EventLog, check_results, import_properties, mosaic_plan, start_pipeline,
+from support.pipeline import (HUMAN, ROBOT, SCRIPTED_ALIVE, EventLog, check_results, import_properties, mosaic_plan, start_pipeline,
                               submit, wait_alive)
 from services.runtime import store as st
 from services.runtime.bus import Bus, RemoteError
@@ -16,9 +16,9 @@ def pipeline(start, stack_env, cfg, tmp_path):
     env = {**stack_env, "HRC_DATA_DIR": str(tmp_path / "hrc")}
     import_properties(env)
     procs = start_pipeline(start, env, {"SCRIPTED_DEFAULT": "0.02"})
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         events = EventLog(bus)
-        wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
+        wait_alive(bus, ["dispatcher", "task_manager", *SCRIPTED_ALIVE])
         yield bus, store, events, procs, env
 
 
@@ -63,7 +63,7 @@ def test_failure_policies(pipeline, start, stack_env):
     procs["executor"].stop()
     start(procs["executor"].argv, {**procs["executor"].env, "SCRIPTED_FAIL": '["r-abort/t2/0", "r-retry/t2/0", "r-skip/t2/0"]'},
           "scripted-fail")
-    wait_alive(bus, ["scripted_executor"])
+    wait_alive(bus, [*SCRIPTED_ALIVE])
     def plan(recipe, policy):
         return {"recipe": recipe, "policy": policy, "tasks": [
             {"id": "t1", "name": "pick_orange_box", "agent": ROBOT},
@@ -85,7 +85,7 @@ def test_timeout_and_cancel(pipeline, start):
     bus, store, events, procs, _ = pipeline
     procs["executor"].stop()
     start(procs["executor"].argv, {**procs["executor"].env, "SCRIPTED_DURATIONS": '{"pick_orange_box": 30}'}, "slow")
-    wait_alive(bus, ["scripted_executor"])
+    wait_alive(bus, [*SCRIPTED_ALIVE])
     slow = {"recipe": "r-timeout", "policy": {"task_timeout": 0.5, "on_failure": "abort"},
             "tasks": [{"id": "t1", "name": "pick_orange_box", "agent": ROBOT}]}
     submit(bus, slow)
@@ -118,7 +118,7 @@ def test_replace_the_tasks_not_yet_started(pipeline, start):
     bus, store, events, procs, _ = pipeline
     procs["executor"].stop()
     start(procs["executor"].argv, {**procs["executor"].env, "SCRIPTED_DURATIONS": '{"pick_orange_box": 1.0}'}, "slow")
-    wait_alive(bus, ["scripted_executor"])
+    wait_alive(bus, [*SCRIPTED_ALIVE])
     plan = {"recipe": "r-replace", "tasks": [
         {"id": "o1", "name": "pick_orange_box", "agent": ROBOT},
         {"id": "b1", "name": "pick_blue_box", "agent": ROBOT},

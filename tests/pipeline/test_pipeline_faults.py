@@ -8,7 +8,8 @@ import time
 import pytest
 
 from harness import wait_port, wait_until
-from support.pipeline import EventLog, check_results, import_properties, mosaic_plan, start_pipeline, submit, wait_alive
+from support.pipeline import (SCRIPTED_ALIVE, EventLog, check_results, import_properties, mosaic_plan, start_pipeline,
+                              submit, wait_alive)
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -21,9 +22,9 @@ def pipeline(start, stack_env, cfg, tmp_path):
     env = {**stack_env, "HRC_DATA_DIR": str(tmp_path / "hrc"), "HRC_DISPATCHER_ACK_TIMEOUT": "1.0"}
     import_properties(env)
     procs = start_pipeline(start, env, SLOW)
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         events = EventLog(bus)
-        wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
+        wait_alive(bus, ["dispatcher", "task_manager", *SCRIPTED_ALIVE])
         yield bus, store, events, procs
 
 

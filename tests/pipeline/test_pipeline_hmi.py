@@ -8,7 +8,7 @@ import pytest
 from playwright.sync_api import expect
 
 from harness import free_port, wait_port
-from support.pipeline import (HUMAN, ROBOT, SCRIPTED, EventLog, check_results, import_properties, mosaic_plan,
+from support.pipeline import (HMI, HUMAN, ROBOT, SCRIPTED, EventLog, check_results, import_properties, mosaic_plan,
                               submit, wait_alive)
 from services.runtime.bus import Bus
 from services.runtime.store import Store
@@ -24,8 +24,8 @@ def start_cell(start, env, hmi_mode: str):
                 {**env, "HRC_HMI_PORT": str(hmi_port), "HRC_HMI_PIN": PIN, "HRC_HMI_MODE": hmi_mode}, "hmi")
     start(SCRIPTED, {**env, "SCRIPTED_AGENTS": ROBOT, "SCRIPTED_DEFAULT": "0.03"}, "robot")
     if hmi_mode == "simulation":  # the simulated human: the same protocol under sim/<agent>
-        start(SCRIPTED, {**env, "SCRIPTED_AGENTS": HUMAN, "SCRIPTED_PREFIX": "sim", "SCRIPTED_DEFAULT": "0.03",
-                         "SCRIPTED_NAME": "simulated_human"}, "human")
+        start(SCRIPTED, {**env, "SCRIPTED_AGENTS": HUMAN, "SCRIPTED_PREFIX": "sim", "SCRIPTED_DEFAULT": "0.03"},
+              "human")
     wait_port(hmi_port, hmi.p)
     return f"http://127.0.0.1:{hmi_port}"
 
@@ -34,14 +34,14 @@ def start_cell(start, env, hmi_mode: str):
 def cell(start, stack_env, cfg, tmp_path):
     env = {**stack_env, "HRC_DATA_DIR": str(tmp_path / "hrc")}
     import_properties(env)
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         yield env, bus, store, EventLog(bus)
 
 
 def test_mosaic_plan_with_the_hmi_in_simulation_mode(cell, start):
     env, bus, store, events = cell
     start_cell(start, env, "simulation")
-    wait_alive(bus, ["dispatcher", "task_manager", "hmi", "scripted_executor", "simulated_human"])
+    wait_alive(bus, ["dispatcher", "task_manager", HMI, "executor"])
     plan = mosaic_plan("mosaic-hmi")
     submit(bus, plan)
     assert events.wait_for("mosaic-hmi", timeout=90)["event"] == "finished"
@@ -52,7 +52,7 @@ def test_mosaic_plan_with_the_hmi_in_simulation_mode(cell, start):
 def test_operator_clicks_done_and_the_dispatcher_moves_on(cell, start, page):
     env, bus, store, events = cell
     url = start_cell(start, env, "operator")
-    wait_alive(bus, ["dispatcher", "task_manager", "hmi", "scripted_executor"])
+    wait_alive(bus, ["dispatcher", "task_manager", HMI, "executor"])
     plan = {"recipe": "operator-run", "tasks": [
         {"id": "w1", "name": "pick_white_box", "agent": HUMAN},
         {"id": "o1", "name": "pick_orange_box", "agent": ROBOT, "precedence": ["w1"]},

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from harness import free_port, wait_port
-from support.pipeline import EventLog, check_results, import_properties, mosaic_plan, submit, wait_alive
+from support.pipeline import HMI, EventLog, check_results, import_properties, mosaic_plan, submit, wait_alive
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -27,9 +27,9 @@ def simcell(start, stack_env, cfg, tmp_path):
     hmi = start([sys.executable, "-m", "services.hmi"],
                 {**env, "HRC_HMI_PORT": str(hmi_port), "HRC_HMI_MODE": "simulation"}, "hmi")
     wait_port(hmi_port, hmi.p)
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         events = EventLog(bus)
-        wait_alive(bus, ["dispatcher", "task_manager", "executor", "hmi"], timeout=40)
+        wait_alive(bus, ["dispatcher", "task_manager", "executor", HMI], timeout=40)
         yield bus, store, events
 
 

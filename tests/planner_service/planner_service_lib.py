@@ -17,6 +17,7 @@ from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
 from support.pipeline import EventLog, wait_alive
+from services.runtime.access import hmi_identity
 
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
 SCRIPTED = [sys.executable, str(REPO / "tests" / "support" / "scripted_executor.py")]
@@ -56,9 +57,9 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
-def stack(router, docstore, logdir):
+def stack(router, docstore, logdir, bus_env):
     tag = uuid.uuid4().hex[:10]
-    env = {"HRC_ZENOH_CONNECT": router, "HRC_ZENOH_MODE": "client", "HRC_MONGO_URL": docstore["url"],
+    env = {**bus_env, "HRC_ZENOH_CONNECT": router, "HRC_ZENOH_MODE": "client", "HRC_MONGO_URL": docstore["url"],
            "HRC_MONGO_DB": f"p{tag}", "HRC_CELL": f"p{tag}", "HRC_LOG_LEVEL": "INFO"}
     cfg = RuntimeConfig.from_env(env)
     with Store(cfg) as store:
@@ -75,9 +76,9 @@ def stack(router, docstore, logdir):
         "planner": ([sys.executable, "-m", "services.planner"], planner_env),
         "dispatcher": ([sys.executable, "-m", "services.dispatcher"], {}),
         "task_manager": ([sys.executable, "-m", "services.task_manager"], {"HRC_DATA_DIR": str(logdir / f"tm-{tag}")}),
-        "robot": (SCRIPTED, {"SCRIPTED_AGENTS": ROBOT, "SCRIPTED_NAME": "scripted_robot",
+        "robot": (SCRIPTED, {"SCRIPTED_AGENTS": ROBOT,
                              "SCRIPTED_DURATIONS": json.dumps(ACTUAL[ROBOT])}),
-        "human": (SCRIPTED, {"SCRIPTED_AGENTS": HUMAN, "SCRIPTED_NAME": "scripted_human",
+        "human": (SCRIPTED, {"SCRIPTED_AGENTS": HUMAN,
                              "SCRIPTED_DURATIONS": json.dumps(ACTUAL[HUMAN])}),
         "api": ([sys.executable, "-m", "services.api"], {"HRC_API_PORT": str(api_port), "HRC_API_TOKEN": TOKEN}),
     }
@@ -85,11 +86,11 @@ def stack(router, docstore, logdir):
              for name, (argv, extra) in specs.items()}
     try:
         wait_port(api_port, procs["api"].p, timeout=30)
-        with Bus(cfg, "test") as bus, Store(cfg) as store, \
+        with Bus(cfg, "operator") as bus, Store(cfg) as store, \
                 httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=60,
                              headers={"Authorization": f"Bearer {TOKEN}"}) as api:
             events = EventLog(bus)
-            wait_alive(bus, ["planner", "dispatcher", "task_manager", "scripted_robot", "scripted_human", "api"],
+            wait_alive(bus, ["planner", "dispatcher", "task_manager", "executor", hmi_identity(HUMAN), "api"],
                        timeout=40)
             yield Stack(env, bus, store, events, api, procs)
     finally:

@@ -22,7 +22,7 @@ def stats(start, stack_env, cfg):
                        env={**os.environ, **stack_env}, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     start([sys.executable, "-m", "services.statistics"], {**stack_env, "HRC_STATISTICS_WRITE_INTERVAL": "0.1"}, "stats")
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         wait_until(lambda: "statistics" in bus.alive_services(0.3), 20, what="statistics alive")
         wait_until(lambda: store.count("task_synergies") == 32, 20, what="statistics written at start")
         yield bus, store
@@ -61,15 +61,16 @@ def test_recompute_bayes_matches_the_published_values(stats):
     assert exc.value.code == "invalid"
 
 
-def test_new_results_update_incrementally_once_each(stats):
-    bus, store = stats
+def test_new_results_update_incrementally_once_each(stats, cfg):
+    _, store = stats
     before = by_key(store.find("task_durations"), "agent", "name")[("human_right_arm", "pick_white_box")]
     result = {"name": "pick_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "new-run",
               "t_start": 2e9, "t_end": 2e9 + 100.0, "idempotency_key": "new-run/a/0", "cell": store.cfg.cell}
     inserted, _ = store.insert_results([result])
     assert inserted
-    for _ in range(3):  # announced three times (e.g. a re-sent message): counted once
-        bus.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
+    with Bus(cfg, "task_manager") as bus:  # the one identity that announces stored results
+        for _ in range(3):  # announced three times (e.g. a re-sent message): counted once
+            bus.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
     def updated():
         d = by_key(store.find("task_durations"), "agent", "name")[("human_right_arm", "pick_white_box")]
         return d if d["counter"] != before["counter"] else None

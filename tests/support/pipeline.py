@@ -9,10 +9,15 @@ import sys
 import yaml
 
 from harness import REPO, SAFETY_AREAS, wait_until
+from services.runtime.access import hmi_identity
 from services.runtime.bus import Bus
 
 SCRIPTED = [sys.executable, str(REPO / "tests" / "support" / "scripted_executor.py")]
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
+HMI = hmi_identity(HUMAN)
+# The liveliness tokens of a scripted executor serving both agents: the robot's executor and,
+# playing the human's HMI, that HMI's identity.
+SCRIPTED_ALIVE = ["executor", HMI]
 
 
 def mosaic_plan(recipe: str, solution: str = "synergistic_ha_complete.yaml") -> dict:

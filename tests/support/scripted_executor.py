@@ -1,8 +1,11 @@
 """A scripted executor for tests: speaks the executor protocol with configured durations.
 
-Not used by any production path (the robot executor runs the simulation). Environment:
+Not used by any production path (the robot executor runs the simulation). It is on the bus as
+the identity that owns each agent's keys (services.runtime.access): `executor` for robots and
+simulated humans, the human's HMI (`hmi-<human>`) for a human served on executor/<human>/…,
+one session (and liveliness token) per identity. Environment:
   SCRIPTED_AGENTS     comma-separated agents it serves (default ur5_on_guide)
-  SCRIPTED_PREFIX     `executor` (as a robot executor) or `sim` (as the simulated human)
+  SCRIPTED_PREFIX     `executor` (as a robot executor or a human's HMI) or `sim` (as the simulated human)
   SCRIPTED_DURATIONS  JSON {task name: seconds}; others take SCRIPTED_DEFAULT (default 0.05)
   SCRIPTED_SCALE      multiplies every duration (e.g. 0.01 to replay a plan fast)
   SCRIPTED_FAIL       JSON list of goal ids (or task names) that end with outcome 0
@@ -12,16 +15,30 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import threading
+from contextlib import ExitStack
+
+import zenoh
 
 from services.runtime import clock
+from services.runtime.access import hmi_identity
+from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
-from services.runtime.service import run
+from services.runtime.log import setup_logging
+from services.runtime.service import load_config, stop_event
 
 
-def setup(cfg: RuntimeConfig, bus):
-    agents = [a for a in os.environ.get("SCRIPTED_AGENTS", "ur5_on_guide").split(",") if a]
-    prefix = os.environ.get("SCRIPTED_PREFIX", "executor")
+def identities(cfg: RuntimeConfig, agents: list[str], prefix: str) -> dict[str, list[str]]:
+    """identity -> the agents it serves here."""
+    out: dict[str, list[str]] = {}
+    for agent in agents:
+        human = prefix == "executor" and agent in cfg.human_list()
+        out.setdefault(hmi_identity(agent) if human else "executor", []).append(agent)
+    return out
+
+
+def setup(bus, agents: list[str], prefix: str) -> None:
     durations = json.loads(os.environ.get("SCRIPTED_DURATIONS", "{}"))
     default = float(os.environ.get("SCRIPTED_DEFAULT", "0.05"))
     scale = float(os.environ.get("SCRIPTED_SCALE", "1"))
@@ -76,5 +93,23 @@ def setup(cfg: RuntimeConfig, bus):
         bus.subscribe(bus.key(prefix, agent, "cancel"), "executor_cancel", lambda k, m, a=agent: on_cancel(a, m))
 
 
+def main() -> None:
+    cfg = load_config(RuntimeConfig)
+    setup_logging("scripted_executor", cfg.log_level)
+    stop = stop_event()
+    agents = [a for a in os.environ.get("SCRIPTED_AGENTS", "ur5_on_guide").split(",") if a]
+    prefix = os.environ.get("SCRIPTED_PREFIX", "executor")
+    with ExitStack() as sessions:
+        for cell in cfg.cell_list():
+            for identity, served in identities(cfg, agents, prefix).items():
+                try:
+                    bus = sessions.enter_context(Bus(cfg.for_cell(cell), identity, wait=30.0, stop=stop))
+                except zenoh.ZError as exc:
+                    sys.exit(f"scripted executor: {exc}")
+                setup(bus, served, prefix)
+                bus.declare_alive()
+        stop.wait()
+
+
 if __name__ == "__main__":
-    run(os.environ.get("SCRIPTED_NAME", "scripted_executor"), RuntimeConfig, setup)
+    main()
