@@ -3,34 +3,37 @@
 # `hrc up` starts). tests/compose/test_compose.py keeps this file and SERVICES in step.
 #
 #   docker compose up -d --build                          # the stack
+#   docker compose logs credentials                       # where the API token and the HMI PIN are
 #   docker compose --profile experiment up experiment     # one-shot learning run into /out
 #   docker compose --profile experiment cp experiment:/out ./out   # its results (volume experiment-out)
 #
-# Secrets: this file holds none. Set these in the environment or in a `.env` file next to
-# this file (never commit it: .gitignore must list .env), e.g. `openssl rand -hex 24` each:
-#   MONGO_INITDB_ROOT_USERNAME, MONGO_INITDB_ROOT_PASSWORD  MongoDB root account, created on first start
-#   MONGO_APP_USERNAME, MONGO_APP_PASSWORD   the services' account (readWrite on HRC_MONGO_DB only),
-#                                            created on first start by deploy/mongo/initdb/
-#   HRC_API_TOKEN                            bearer token for the API's write endpoints
-#   HRC_HMI_PIN                              the operator's PIN for the HMI page
-# The app password goes into a mongodb:// URL unescaped: use URL-safe characters (hex is).
-# Accounts are created only when the mongo-data volume is empty; changing the variables later
-# does not change existing accounts.
+# Needs Docker Engine >= 24 and Compose >= 2.20 (tests/compose checks that nothing newer is used).
+#
+# Secrets: none in this file, and none to write by hand. On first start the one-shot
+# `credentials` container (`hrc credentials compose`) generates them into one volume per
+# container (credentials-<name>), so each container holds only its own: the MongoDB accounts
+# (the mongo image reads them through its *_FILE variables), each service's Zenoh password, the
+# MongoDB URL, the API token and the HMI PIN, and the router's configuration with every
+# identity's password. Later starts keep them. To choose a value, put it in the environment or
+# in a `.env` file next to this file (never commit it): MONGO_INITDB_ROOT_USERNAME,
+# MONGO_INITDB_ROOT_PASSWORD, MONGO_APP_USERNAME, MONGO_APP_PASSWORD, HRC_API_TOKEN, HRC_HMI_PIN;
+# it replaces the stored one at the next start. MongoDB accounts are created only while the
+# mongo-data volume is empty: changing them later does not change the accounts.
 # Optional: HRC_CELL (cell1), HRC_MONGO_DB (coworkcell), HRC_LOG_LEVEL (INFO), HRC_IMAGE_TAG
 #   (latest), HRC_ZENOH_PUBLISH (127.0.0.1:7447: host address of the router for Zenoh clients
 #   outside compose; 0.0.0.0:7447 to let other machines in).
 #
-# Zenoh access control (deploy/zenoh/router.json5) tells the cell's services from other clients
-# by the router's network interface: `stack0` (network `stack`, every container here) or `edge0`
-# (network `edge`, reached through the published port). Only `stack` may publish
-# hrc/*/results/**. Fixed interface names (interface_name) need Docker Engine >= 28.1 and
-# Compose >= 2.36: an older Compose rejects this file, an older Engine ignores the names and
-# the router then refuses every client (it fails closed).
+# Zenoh access control: every service authenticates to the router with its own user and
+# password (HRC_ZENOH_USER, its password in its credentials volume), and the router lets each
+# identity do only what services.runtime.access grants it: only the task manager publishes
+# hrc/*/results/**, only the dispatcher sends task requests, the executor answers only its
+# robot's goals, the HMI only its human's. A client without credentials cannot connect.
 #
-# Adding a service to SERVICES: copy the `statistics` block below, rename it, and
-# add it to `experiment.depends_on`; a service with a port (hmi: "8080:8080", HRC_HMI_HOST
-# 0.0.0.0, HRC_HMI_PORT "8080", HRC_HMI_PIN as ${HRC_HMI_PIN:?...}) also gets `ports` and an
-# `environment` like `api`.
+# Adding a service to SERVICES: copy the `statistics` block below, rename it (its
+# HRC_ZENOH_USER and credentials volume too), add the volume to `credentials` and to the
+# volumes list, and the service to `experiment.depends_on`. A second human: an `hmi` block
+# named hmi-<human> with HRC_HMI_AGENT, HRC_ZENOH_USER hmi-<human>, another host port and
+# volume credentials-hmi-<human>, and HRC_HUMANS listing both humans.
 
 name: coworkcell
 
@@ -38,12 +41,17 @@ x-hrc-env: &hrc-env
   HRC_CELL: ${HRC_CELL:-cell1}
   HRC_ZENOH_MODE: client
   HRC_ZENOH_CONNECT: tcp/router:7447
-  HRC_MONGO_URL: mongodb://${MONGO_APP_USERNAME:?set MONGO_APP_USERNAME in .env (see compose.yaml)}:${MONGO_APP_PASSWORD:?set MONGO_APP_PASSWORD in .env (see compose.yaml)}@mongo:27017/?authSource=admin
+  HRC_HUMANS: ${HRC_HUMANS:-human_right_arm}
+  # This container's own credentials volume: its Zenoh password and the MongoDB URL.
+  HRC_CREDENTIALS_DIR: /run/hrc/credentials
+  HRC_MONGO_URL_FILE: /run/hrc/credentials/mongo-url
   HRC_MONGO_DB: ${HRC_MONGO_DB:-coworkcell}
   HRC_LOG_LEVEL: ${HRC_LOG_LEVEL:-INFO}
   HRC_DATA_DIR: /var/lib/hrc
 
-# What every service container shares: the one image, its environment, restart and start order.
+# What every service container shares: the one image, restart policy and start order. Each
+# sets its own environment (HRC_ZENOH_USER: its identity on the bus) and volumes (its own
+# credentials volume, read-only).
 x-hrc-service: &hrc-service
   image: coworkcell:${HRC_IMAGE_TAG:-latest}
   build:
@@ -51,13 +59,10 @@ x-hrc-service: &hrc-service
     dockerfile: deploy/Dockerfile
   init: true
   restart: unless-stopped
-  environment: *hrc-env
-  # Service state under HRC_DATA_DIR (task_manager, hmi) survives re-creating containers;
-  # each service keeps its own subfolder.
-  volumes:
-    - hrc-data:/var/lib/hrc
   networks: [stack]
   depends_on:
+    credentials:
+      condition: service_completed_successfully
     mongo:
       condition: service_healthy
     router:
@@ -65,72 +70,107 @@ x-hrc-service: &hrc-service
 
 # `hrc status --expect <name>` exits 0 once the service's liveliness token is on the bus.
 x-hrc-health: &hrc-health
-  interval: 30s
+  interval: 10s
   timeout: 10s
   retries: 3
-  start_period: 30s
-  start_interval: 2s
+  start_period: 60s
 
 services:
+  credentials:
+    image: coworkcell:${HRC_IMAGE_TAG:-latest}
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+    # Root, to hand each file to the user of the container that reads it; no network.
+    user: "0:0"
+    network_mode: none
+    restart: "no"
+    command: ["hrc", "credentials", "compose", "--out", "/secrets"]
+    environment:
+      HRC_HUMANS: ${HRC_HUMANS:-human_right_arm}
+      HRC_DATA_DIR: /tmp/hrc
+      # Optional: a value set here (or in .env) replaces the generated one.
+      MONGO_INITDB_ROOT_USERNAME: ${MONGO_INITDB_ROOT_USERNAME:-}
+      MONGO_INITDB_ROOT_PASSWORD: ${MONGO_INITDB_ROOT_PASSWORD:-}
+      MONGO_APP_USERNAME: ${MONGO_APP_USERNAME:-}
+      MONGO_APP_PASSWORD: ${MONGO_APP_PASSWORD:-}
+      HRC_API_TOKEN: ${HRC_API_TOKEN:-}
+      HRC_HMI_PIN: ${HRC_HMI_PIN:-}
+    volumes:
+      - credentials-mongo:/secrets/mongo
+      - credentials-router:/secrets/router
+      - credentials-api:/secrets/api
+      - credentials-statistics:/secrets/statistics
+      - credentials-dispatcher:/secrets/dispatcher
+      - credentials-task_manager:/secrets/task_manager
+      - credentials-executor:/secrets/executor
+      - credentials-hmi:/secrets/hmi-human_right_arm
+      - credentials-planner:/secrets/planner
+      - credentials-operator:/secrets/operator
+
   mongo:
     image: mongo:7
     restart: unless-stopped
     environment:
-      MONGO_INITDB_ROOT_USERNAME: ${MONGO_INITDB_ROOT_USERNAME:?set MONGO_INITDB_ROOT_USERNAME in .env (see compose.yaml)}
-      MONGO_INITDB_ROOT_PASSWORD: ${MONGO_INITDB_ROOT_PASSWORD:?set MONGO_INITDB_ROOT_PASSWORD in .env (see compose.yaml)}
+      MONGO_INITDB_ROOT_USERNAME_FILE: /run/hrc/credentials/root_username
+      MONGO_INITDB_ROOT_PASSWORD_FILE: /run/hrc/credentials/root_password
       # read by deploy/mongo/initdb/10-hrc-app-user.js on first start
-      MONGO_APP_USERNAME: ${MONGO_APP_USERNAME:?set MONGO_APP_USERNAME in .env (see compose.yaml)}
-      MONGO_APP_PASSWORD: ${MONGO_APP_PASSWORD:?set MONGO_APP_PASSWORD in .env (see compose.yaml)}
+      MONGO_APP_USERNAME_FILE: /run/hrc/credentials/app_username
+      MONGO_APP_PASSWORD_FILE: /run/hrc/credentials/app_password
       HRC_MONGO_DB: ${HRC_MONGO_DB:-coworkcell}
     volumes:
       - mongo-data:/data/db
       - ./deploy/mongo/initdb:/docker-entrypoint-initdb.d:ro
+      - credentials-mongo:/run/hrc/credentials:ro
     networks: [stack]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
     healthcheck:
       # Ping through the container's own address, not 127.0.0.1: during first-start
       # initialisation mongod listens on 127.0.0.1 only and is then restarted.
       test: ["CMD-SHELL", "mongosh --quiet --norc --host \"$$(hostname)\" --eval 'quit(db.adminCommand({ping: 1}).ok === 1 ? 0 : 1)'"]
-      interval: 30s
+      interval: 5s
       timeout: 10s
-      retries: 3
+      retries: 5
       start_period: 60s
-      start_interval: 2s
 
   router:
     # Same Zenoh release as the eclipse-zenoh Python client (pyproject: >=1.10,<1.11).
     image: eclipse/zenoh:1.10.2
-    command: ["-c", "/etc/zenoh/router.json5"]
+    # The configuration `credentials` generated from services.runtime.access, with the
+    # dictionary of every identity's password beside it.
+    command: ["-c", "/etc/zenoh/hrc/router.json5"]
     init: true
     restart: unless-stopped
     volumes:
-      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
-    networks:
-      stack:
-        interface_name: stack0
-      edge:
-        interface_name: edge0
-        # The published port is mapped into the gateway network: make that `edge`, so
-        # clients from outside compose arrive on edge0, never on stack0.
-        gw_priority: 1
+      - credentials-router:/etc/zenoh/hrc:ro
+    networks: [stack]
     ports:
       - ${HRC_ZENOH_PUBLISH:-127.0.0.1:7447}:7447
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
     healthcheck:
       # The image is alpine with busybox; zenohd has no health command of its own.
       test: ["CMD", "nc", "-z", "127.0.0.1", "7447"]
-      interval: 30s
+      interval: 5s
       timeout: 5s
       retries: 3
       start_period: 10s
-      start_interval: 1s
 
   api:
     <<: *hrc-service
     command: ["python", "-m", "services.api"]
     environment:
       <<: *hrc-env
+      HRC_ZENOH_USER: api
       HRC_API_HOST: 0.0.0.0
       HRC_API_PORT: "8000"
-      HRC_API_TOKEN: ${HRC_API_TOKEN:?set HRC_API_TOKEN in .env (see compose.yaml)}
+      HRC_API_TOKEN_FILE: /run/hrc/credentials/api-token
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-api:/run/hrc/credentials:ro
     ports:
       - "8000:8000"
     healthcheck:
@@ -141,6 +181,12 @@ services:
   statistics:
     <<: *hrc-service
     command: ["python", "-m", "services.statistics"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: statistics
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-statistics:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "statistics"]
@@ -148,6 +194,12 @@ services:
   dispatcher:
     <<: *hrc-service
     command: ["python", "-m", "services.dispatcher"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: dispatcher
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-dispatcher:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "dispatcher"]
@@ -155,6 +207,12 @@ services:
   task_manager:
     <<: *hrc-service
     command: ["python", "-m", "services.task_manager"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: task_manager
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-task_manager:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "task_manager"]
@@ -162,6 +220,12 @@ services:
   executor:
     <<: *hrc-service
     command: ["python", "-m", "services.executor"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: executor
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-executor:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "executor"]
@@ -171,19 +235,30 @@ services:
     command: ["python", "-m", "services.hmi"]
     environment:
       <<: *hrc-env
+      HRC_ZENOH_USER: hmi-human_right_arm
+      HRC_HMI_AGENT: human_right_arm
       HRC_HMI_HOST: 0.0.0.0
       HRC_HMI_PORT: "8080"
-      HRC_HMI_PIN: ${HRC_HMI_PIN:?set HRC_HMI_PIN in .env (see compose.yaml)}
+      HRC_HMI_PIN_FILE: /run/hrc/credentials/hmi-pin
       HRC_HMI_MODE: ${HRC_HMI_MODE:-operator}
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-hmi:/run/hrc/credentials:ro
     ports:
       - "8080:8080"
     healthcheck:
       <<: *hrc-health
-      test: ["CMD", "hrc", "status", "--expect", "hmi"]
+      test: ["CMD", "hrc", "status", "--expect", "hmi-human_right_arm"]
 
   planner:
     <<: *hrc-service
     command: ["python", "-m", "services.planner"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: planner
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-planner:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "planner"]
@@ -193,8 +268,12 @@ services:
     profiles: [experiment]
     command: ["hrc", "experiment", "learn", "--plans", "50", "--exit", "--out", "/out"]
     restart: "no"
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: operator
     volumes:
       - experiment-out:/out
+      - credentials-operator:/run/hrc/credentials:ro
     # Runs against the whole stack: every service of SERVICES healthy first.
     depends_on:
       mongo:
@@ -217,12 +296,22 @@ services:
         condition: service_healthy
 
 networks:
-  # Every container of the stack; the only network the Zenoh ACL trusts.
+  # Every container of the stack. Who may do what on the bus is decided by identity (the
+  # router's access control), not by network.
   stack: {}
-  # The router's side for Zenoh clients outside compose (through the published port).
-  edge: {}
 
 volumes:
   mongo-data: {}
   hrc-data: {}
   experiment-out: {}
+  # One per container: only its own secrets (services.hrc.credentials).
+  credentials-mongo: {}
+  credentials-router: {}
+  credentials-api: {}
+  credentials-statistics: {}
+  credentials-dispatcher: {}
+  credentials-task_manager: {}
+  credentials-executor: {}
+  credentials-hmi: {}
+  credentials-planner: {}
+  credentials-operator: {}

@@ -126,6 +126,7 @@ services:
     command: ["python", "-m", "services.hmi"]
     environment:
       <<: *hrc-env
+      HRC_HMI_AGENT: human_right_arm
       HRC_HMI_HOST: 0.0.0.0
       HRC_HMI_PORT: "8080"
       HRC_HMI_PIN: ${HRC_HMI_PIN:?set HRC_HMI_PIN (see compose.cell.yaml)}
@@ -134,7 +135,7 @@ services:
       - ${HRC_HMI_PUBLISH:-8080}:8080
     healthcheck:
       <<: *hrc-health
-      test: ["CMD", "hrc", "status", "--expect", "hmi"]
+      test: ["CMD", "hrc", "status", "--expect", "hmi-human_right_arm"]
 
 networks:
   # The cell's containers; the only network the cell router's ACL trusts.

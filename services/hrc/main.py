@@ -424,6 +424,28 @@ def export(
         print(f"{out / (coll + '.json')}: {n} documents")
 
 
+credentials_app = typer.Typer(help="Credentials of the bus and of a compose deployment.", no_args_is_help=True)
+app.add_typer(credentials_app, name="credentials")
+
+
+@credentials_app.command("compose")
+def credentials_compose(
+    out: Path = typer.Option(Path("/secrets"), help="where the credentials container mounts the volumes"),
+) -> None:
+    """Make what compose.yaml's containers need on first start (passwords, token, PIN, the
+    router's configuration), one volume each; values from the environment (.env) win."""
+    from services.runtime import access
+
+    from .credentials import compose_credentials
+
+    cfg = config()
+    try:
+        lines = compose_credentials(out, dict(os.environ), access.Roster.of(cfg))
+    except (OSError, ValueError) as exc:
+        fail(f"cannot write the credentials under {out}: {exc}", 1)
+    print("\n".join(lines))
+
+
 def main() -> None:
     app()
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from services.runtime.access import hmi_identity
 from services.runtime.config import RuntimeConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -36,9 +37,14 @@ def seconds(duration: str) -> float:
     return sum(float(n) * units[u] for n, u in parts)
 
 
+def bus_name(name: str, svc: dict) -> str:
+    """The liveliness name (= bus identity) of a SERVICES entry's container: an HMI is its human's."""
+    return hmi_identity(svc["environment"].get("HRC_HMI_AGENT", "human_right_arm")) if name == "hmi" else name
+
+
 def assert_bus_healthcheck(health: dict | None, name: str) -> None:
-    """A service's compose healthcheck asks the bus whether that service is alive, with room
-    for `hrc status`'s 1.5 s wait for liveliness replies."""
+    """A service's compose healthcheck asks the bus whether that service (its liveliness
+    name) is alive, with room for `hrc status`'s 1.5 s wait for liveliness replies."""
     assert health and not health.get("disable"), f"{name}: no healthcheck"
     text = command_text(health["test"])
     assert re.search(rf"\bhrc status --expect {re.escape(name)}(\s|$)", text), f"{name}: healthcheck is {text!r}"

@@ -1,11 +1,14 @@
-"""Static checks of the container deployment: compose.yaml, deploy/Dockerfile,
-deploy/zenoh/router.json5 and deploy/mongo/initdb.
+"""Static checks of the container deployment: compose.yaml, deploy/Dockerfile, the
+credentials container's command and deploy/mongo/initdb.
 
 No Docker engine is needed. compose.yaml is loaded by deploy/compose-check (compose-go, the
-loader of `docker compose` itself) with test values for the required variables; the router
-configuration is parsed by the eclipse-zenoh 1.10 parser and its access control is run in a
-real in-process Zenoh router; the MongoDB init script is run by node against a stub `db`.
-The stack's service list is services.hrc.stack.SERVICES: compose must follow it.
+loader of `docker compose` itself) with no variables set, as on a clean checkout; nothing in
+it may need a Docker Engine newer than 24 or a Compose newer than 2.20. The `credentials`
+container's command (`hrc credentials compose`) runs here as a process into a folder per
+volume; the router configuration it writes is parsed by the eclipse-zenoh 1.10 parser and
+run in a real Zenoh router whose access control is tried with the written passwords; the
+MongoDB init script is run by node against a stub `db`. The stack's service list is
+services.hrc.stack.SERVICES: compose must follow it.
 """
 from __future__ import annotations
 
@@ -13,10 +16,13 @@ import importlib
 import importlib.metadata
 import importlib.util
 import json
+import os
 import re
 import shutil
 import socket
+import stat
 import subprocess
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -24,27 +30,25 @@ from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
-from compose.compose_lib import assert_bus_healthcheck, command_text, published, run_checker, service_config_classes
+from compose.compose_lib import (assert_bus_healthcheck, bus_name, command_text, published, run_checker,
+                                 service_config_classes)
 
+from services.hrc import credentials as creds
 from services.hrc.stack import SERVICES, service_argv
+from services.runtime import access
 from services.runtime.config import RuntimeConfig
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE_FILE = REPO / "compose.yaml"
 DOCKERFILE = REPO / "deploy" / "Dockerfile"
 DOCKERIGNORE = REPO / "deploy" / "Dockerfile.dockerignore"
-ROUTER_CONFIG = REPO / "deploy" / "zenoh" / "router.json5"
 MONGO_INITDB = REPO / "deploy" / "mongo" / "initdb"
 
 INFRA = ("mongo", "router")
-# Secrets compose.yaml must refuse to run without; it may require more (${VAR:?...}).
-MUST_BE_REQUIRED = {"MONGO_INITDB_ROOT_USERNAME", "MONGO_INITDB_ROOT_PASSWORD",
-                    "MONGO_APP_USERNAME", "MONGO_APP_PASSWORD", "HRC_API_TOKEN", "HRC_HMI_PIN"}
-# Every ${VAR:?...} of compose.yaml, with a distinct URL-safe test value so each can be
-# traced to where it ends up.
-COMPOSE_CODE = re.sub(r"(?m)(^|\s)#.*$", "", COMPOSE_FILE.read_text())  # YAML without comments
-REQUIRED_VARS = {name: f"test-{name.lower().replace('_', '-')}"
-                 for name in sorted(set(re.findall(r"\$\{([A-Z0-9_]+):\?", COMPOSE_CODE)))}
+INIT = "credentials"
+# What a .env may set to replace a generated secret (the credentials container's variables).
+OVERRIDES = ("MONGO_INITDB_ROOT_USERNAME", "MONGO_INITDB_ROOT_PASSWORD", "MONGO_APP_USERNAME", "MONGO_APP_PASSWORD",
+             "HRC_API_TOKEN", "HRC_HMI_PIN")
 # Host ports of the services that serve HTTP; every other service publishes none.
 PUBLISHED_PORTS = {"api": 8000, "hmi": 8080}
 EXPERIMENT_COMMAND = ["hrc", "experiment", "learn", "--plans", "50", "--exit", "--out", "/out"]
@@ -53,10 +57,11 @@ EXPERIMENT_COMMAND = ["hrc", "experiment", "learn", "--plans", "50", "--exit", "
 # -- loading compose.yaml ------------------------------------------------------------
 
 
-def load_compose(env: dict[str, str] = REQUIRED_VARS, profiles: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
-    """compose.yaml as `docker compose` sees it with exactly `env` (no process env, no .env)."""
-    args = ["--file", str(COMPOSE_FILE), "--project-dir", str(REPO), "--no-os-env", "--no-dotenv", "--strict"]
-    for key, value in env.items():
+def load_compose(env: dict[str, str] | None = None, profiles: tuple[str, ...] = (),
+                 file: Path = COMPOSE_FILE, project_dir: Path = REPO) -> subprocess.CompletedProcess:
+    """compose.yaml as `docker compose config` sees it with exactly `env` (no process env, no .env)."""
+    args = ["--file", str(file), "--project-dir", str(project_dir), "--no-os-env", "--no-dotenv", "--strict"]
+    for key, value in (env or {}).items():
         args += ["--env", f"{key}={value}"]
     for profile in profiles:
         args += ["--profile", profile]
@@ -91,11 +96,51 @@ def block(services: dict, name: str) -> dict:
     return services[name]
 
 
+def volume_at(svc: dict, target: str) -> str | None:
+    return next((v["source"] for v in svc.get("volumes", []) if v["target"] == target and v["type"] == "volume"), None)
+
+
+# -- the credentials container, run as a process ------------------------------------------
+
+def run_credentials(out: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """What the `credentials` container runs, with its compose environment, into `out`."""
+    return subprocess.run([sys.executable, "-m", "services.hrc.main", "credentials", "compose", "--out", str(out)],
+                          env={"PATH": os.environ["PATH"], **env}, capture_output=True, text=True, timeout=60, cwd=REPO)
+
+
+@pytest.fixture(scope="module")
+def written(services, tmp_path_factory) -> dict[str, Path]:
+    """volume name -> the folder the credentials command filled for it (first start)."""
+    init = services[INIT]
+    out = tmp_path_factory.mktemp("secrets")
+    proc = run_credentials(out, init["environment"])
+    assert proc.returncode == 0, proc.stderr
+    assert "generated on first start" in proc.stdout
+    return {v["source"]: out / Path(v["target"]).relative_to(init["command"][-1]) for v in init["volumes"]}
+
+
+def in_container(svc: dict, path: str, written: dict[str, Path]) -> Path:
+    """Where a path inside a container's credentials volume is among the written folders."""
+    for v in svc.get("volumes", []):
+        if v["type"] == "volume" and v["source"] in written and path.startswith(v["target"] + "/"):
+            return written[v["source"]] / path[len(v["target"]) + 1:]
+    raise AssertionError(f"{path} is on no credentials volume of the container")
+
+
+def env_with_files(svc: dict, written: dict[str, Path]) -> dict[str, str]:
+    """A container's environment with its *_FILE and credentials paths pointing at the written files."""
+    env = dict(svc["environment"])
+    for key, value in env.items():
+        if key.endswith("_FILE") or key == "HRC_CREDENTIALS_DIR":
+            env[key] = str(in_container(svc, value + ("/" if key == "HRC_CREDENTIALS_DIR" else ""), written))
+    return env
+
+
 # -- services follow services.hrc.stack.SERVICES ----------------------------------------
 
-def test_containers_are_the_infrastructure_and_exactly_the_stack_services(services):
-    assert set(services) == set(INFRA) | set(SERVICES), (
-        f"compose services {sorted(services)} != mongo, router + SERVICES {sorted(SERVICES)}: "
+def test_containers_are_the_infrastructure_the_credentials_and_exactly_the_stack_services(services):
+    assert set(services) == {*INFRA, INIT, *SERVICES}, (
+        f"compose services {sorted(services)} != mongo, router, credentials + SERVICES {sorted(SERVICES)}: "
         "add or remove a block like `statistics` in compose.yaml")
 
 
@@ -111,7 +156,7 @@ def test_service_runs_the_same_module_as_hrc_up(services, name):
 def test_no_container_runs_another_command(services):
     allowed = {("python", "-m", f"services.{name}") for name in SERVICES}
     for name, svc in services.items():
-        if name in INFRA:
+        if name in (*INFRA, INIT):
             continue
         assert svc.get("entrypoint") in (None, []), f"{name}: entrypoint overridden"
         assert tuple(svc["command"]) in allowed, f"{name} runs {svc['command']}, not a service of SERVICES"
@@ -138,40 +183,132 @@ def test_infrastructure_images(services):
 
 def test_services_share_one_image_built_from_deploy_dockerfile(experiment_project):
     built = {name: svc for name, svc in experiment_project["services"].items() if name not in INFRA}
-    assert set(built) == set(SERVICES) | {"experiment"}
+    assert set(built) == {*SERVICES, INIT, "experiment"}
     for name, svc in built.items():
         assert Path(svc["build"]["context"]) == REPO, name
         assert svc["build"]["dockerfile"] == "deploy/Dockerfile", name
     assert len({svc["image"] for svc in built.values()}) == 1, "all services must run the same image"
 
 
+# -- no feature newer than Docker Engine 24 / Compose 2.20 -----------------------------------
+
+# What compose.yaml must not use, with the release that brought it (Compose file attributes
+# by Compose version; what the engine must support by Engine version).
+SERVICE_FEATURES = {
+    "develop": "Compose 2.22", "post_start": "Compose 2.30", "pre_stop": "Compose 2.30", "provider": "Compose 2.36",
+    "models": "Compose 2.38", "use_api_socket": "Compose 2.35", "label_file": "Compose 2.32", "gpus": "Compose 2.30",
+}
+HEALTHCHECK_FEATURES = {"start_interval": "Docker Engine 25"}
+NETWORK_FEATURES = {"interface_name": "Docker Engine 28.1 / Compose 2.36", "gw_priority": "Docker Engine 28 / Compose 2.33",
+                    "mac_address": "Docker Engine 25 / Compose 2.23", "driver_opts": "Docker Engine 26 / Compose 2.27"}
+BUILD_FEATURES = {"entitlements": "Compose 2.27", "privileged": "Compose 2.27"}
+TOP_FEATURES = {"models": "Compose 2.38"}
+
+
+def newer_features(project: dict, text: str) -> list[str]:
+    """Everything in a loaded project (and its YAML text) that Engine 24 / Compose 2.20 lack."""
+    found = [f"YAML tag {tag} (Compose 2.24)" for tag in ("!reset", "!override") if tag in text]
+    found += [f"top-level {k} ({v})" for k, v in TOP_FEATURES.items() if project.get(k)]
+    for kind in ("configs", "secrets"):
+        for name, item in (project.get(kind) or {}).items():
+            for key in ("content", "environment"):
+                if item.get(key):
+                    found.append(f"{kind}.{name}.{key} (Compose 2.23)")
+    for name, svc in project["services"].items():
+        found += [f"{name}.{k} ({v})" for k, v in SERVICE_FEATURES.items() if svc.get(k)]
+        found += [f"{name}.healthcheck.{k} ({v})" for k, v in HEALTHCHECK_FEATURES.items()
+                  if (svc.get("healthcheck") or {}).get(k)]
+        found += [f"{name}.build.{k} ({v})" for k, v in BUILD_FEATURES.items() if (svc.get("build") or {}).get(k)]
+        for net, opts in (svc.get("networks") or {}).items():
+            found += [f"{name}.networks.{net}.{k} ({v})" for k, v in NETWORK_FEATURES.items() if (opts or {}).get(k)]
+        for v in svc.get("volumes", []):
+            if (v.get("volume") or {}).get("subpath"):
+                found.append(f"{name}.volumes {v['target']}: volume.subpath (Docker Engine 26 / Compose 2.23)")
+            if v.get("type") == "image":
+                found.append(f"{name}.volumes {v['target']}: type image (Docker Engine 28 / Compose 2.35)")
+        for f in svc.get("env_file") or []:
+            if isinstance(f, dict) and (f.get("required") is False or f.get("format")):
+                found.append(f"{name}.env_file {f.get('path')}: required/format (Compose 2.24)")
+    return found
+
+
+def test_nothing_newer_than_engine_24_and_compose_2_20(experiment_project):
+    assert newer_features(experiment_project, COMPOSE_FILE.read_text()) == []
+
+
+def test_the_version_check_rejects_each_newer_feature(tmp_path):
+    """Each feature above, written in a file, is found: the check above cannot pass by accident."""
+    cases = {
+        "healthcheck start_interval": "services:\n  a:\n    image: busybox\n    healthcheck:\n      test: [CMD, 'true']\n"
+                                      "      start_interval: 1s\n",
+        "interface_name": "services:\n  a:\n    image: busybox\n    networks:\n      n:\n        interface_name: n0\n"
+                          "networks:\n  n: {}\n",
+        "gw_priority": "services:\n  a:\n    image: busybox\n    networks:\n      n:\n        gw_priority: 1\nnetworks:\n  n: {}\n",
+        "volume subpath": "services:\n  a:\n    image: busybox\n    volumes:\n      - type: volume\n        source: v\n"
+                          "        target: /v\n        volume:\n          subpath: x\nvolumes:\n  v: {}\n",
+        "develop": "services:\n  a:\n    image: busybox\n    develop:\n      watch:\n        - action: rebuild\n"
+                   "          path: .\n",
+        "post_start": "services:\n  a:\n    image: busybox\n    post_start:\n      - command: ['true']\n",
+        "secret from environment": "services:\n  a:\n    image: busybox\n    secrets: [s]\nsecrets:\n  s:\n"
+                                   "    environment: HOME\n",
+        "!override": "services:\n  a:\n    image: busybox\n    ports: !override\n      - 80:80\n",
+    }
+    for what, text in cases.items():
+        path = tmp_path / f"{what.replace(' ', '_').replace('!', '')}.yaml"
+        path.write_text(text)
+        proj = loaded(load_compose(file=path, project_dir=tmp_path))
+        assert newer_features(proj, text), f"{what} not detected"
+
+
+def test_a_clean_checkout_without_dotenv_loads(tmp_path):
+    """`docker compose config` on a fresh clone: nothing to set, no .env, every bind source there."""
+    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
+                           capture_output=True, check=True).stdout.decode().split("\0")
+    for rel in filter(None, files):
+        if (REPO / rel).is_file() and rel != ".env":
+            (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / rel, tmp_path / rel)
+    assert not (tmp_path / ".env").exists()
+    proc = run_checker("--project-dir", str(tmp_path), "--no-os-env", "--strict")
+    assert proc.returncode == 0, proc.stderr
+    assert set(json.loads(proc.stdout)["services"]) == {*INFRA, INIT, *SERVICES}
+
+
 # -- environment -----------------------------------------------------------------------
 
-def test_environment_points_every_service_at_the_stack(services):
-    listen = json.loads(router_config().get_json("listen/endpoints"))
-    router_port = int(listen[0].rpartition(":")[2])
+def test_environment_points_every_service_at_the_stack(services, written):
+    listen = router_config(written).get_json("listen/endpoints")
+    router_port = int(json.loads(listen)[0].rpartition(":")[2])
     shared = None
     for name in SERVICES:
-        env = block(services, name)["environment"]
-        for key in ("HRC_CELL", "HRC_ZENOH_MODE", "HRC_ZENOH_CONNECT", "HRC_MONGO_URL", "HRC_MONGO_DB", "HRC_LOG_LEVEL"):
+        svc = block(services, name)
+        env = svc["environment"]
+        for key in ("HRC_CELL", "HRC_ZENOH_MODE", "HRC_ZENOH_CONNECT", "HRC_MONGO_URL_FILE", "HRC_MONGO_DB",
+                    "HRC_LOG_LEVEL", "HRC_ZENOH_USER", "HRC_CREDENTIALS_DIR"):
             assert env.get(key), f"{name}: {key} missing"
+        assert "HRC_MONGO_URL" not in env and "HRC_ZENOH_PASSWORD" not in env, f"{name}: a secret in the environment"
         assert env["HRC_ZENOH_MODE"] == "client"
         assert env["HRC_ZENOH_CONNECT"] == f"tcp/router:{router_port}"
-        url = urlsplit(env["HRC_MONGO_URL"])
+        assert env["HRC_ZENOH_USER"] == bus_name(name, svc)
+        url = urlsplit(in_container(svc, env["HRC_MONGO_URL_FILE"], written).read_text())
         assert (url.scheme, url.hostname, url.port) == ("mongodb", "mongo", 27017)
-        assert (url.username, url.password) == (REQUIRED_VARS["MONGO_APP_USERNAME"], REQUIRED_VARS["MONGO_APP_PASSWORD"])
+        mongo_dir = written[volume_at(services["mongo"], creds.SERVICE_DIR)]
+        assert (url.username, url.password) == ((mongo_dir / "app_username").read_text(),
+                                                (mongo_dir / "app_password").read_text())
         assert parse_qs(url.query) == {"authSource": ["admin"]}
-        common = {k: v for k, v in env.items() if k in ("HRC_CELL", "HRC_ZENOH_CONNECT", "HRC_MONGO_URL", "HRC_MONGO_DB")}
+        common = {k: v for k, v in env.items() if k in ("HRC_CELL", "HRC_ZENOH_CONNECT", "HRC_MONGO_DB", "HRC_HUMANS")}
         shared = shared or common
         assert common == shared, f"{name}: environment differs from the shared x-hrc-env"
 
 
 @pytest.mark.parametrize("name", SERVICES)
-def test_environment_is_valid_configuration(services, name):
-    env = block(services, name)["environment"]
+def test_environment_is_valid_configuration(services, written, name):
+    env = env_with_files(block(services, name), written)
     for cls in service_config_classes(name):
         cfg = cls.from_env(env)  # ConfigError names the variable if a value is unusable
         assert cfg.cell == env["HRC_CELL"]
+        assert cfg.mongo_url.startswith("mongodb://")
+        assert access.client_auth(cfg.credentials_path, env["HRC_ZENOH_USER"]), f"{name}: no Zenoh password"
 
 
 @pytest.mark.parametrize("name", SERVICES)
@@ -185,13 +322,97 @@ def test_service_state_is_on_a_volume(services, name):
     assert any(f"HRC_DATA_DIR={data_dir}" in a for a in image_env), "image and compose disagree on HRC_DATA_DIR"
 
 
-def test_api_listens_on_all_interfaces_with_a_write_token(services):
+def test_api_listens_on_all_interfaces_with_a_write_token(services, written):
     from services.api.config import ApiConfig
 
-    cfg = ApiConfig.from_env(services["api"]["environment"])
+    cfg = ApiConfig.from_env(env_with_files(services["api"], written))
     assert cfg.api_host == "0.0.0.0"
     assert cfg.api_port == 8000
-    assert cfg.api_token == REQUIRED_VARS["HRC_API_TOKEN"]
+    assert len(cfg.api_token) >= 24
+
+
+# -- credentials ---------------------------------------------------------------------------
+
+def test_each_container_holds_only_its_own_secrets(services, experiment_project, written):
+    """One volume per container, read-only where it is used; a service's volume has its own
+    Zenoh password and no other identity's; every file is mode 0600."""
+    containers = {**services, "experiment": experiment_project["services"]["experiment"]}
+    users = {name: svc for name, svc in containers.items() if name not in (INIT,)}
+    seen = {}
+    for name, svc in users.items():
+        vols = [v for v in svc.get("volumes", []) if v["type"] == "volume" and v["source"] in written]
+        assert len(vols) == 1, f"{name}: {len(vols)} credentials volumes"
+        assert vols[0].get("read_only"), f"{name}: credentials volume writable"
+        assert vols[0]["source"] not in seen, f"{name} shares {vols[0]['source']} with {seen.get(vols[0]['source'])}"
+        seen[vols[0]["source"]] = name
+    assert set(seen) == set(written), "a credentials volume nobody mounts, or one the credentials container misses"
+    roster = access.Roster(humans=tuple(services[INIT]["environment"]["HRC_HUMANS"].split(",")))
+    for name, svc in users.items():
+        if name in INFRA:
+            continue
+        identity = svc["environment"]["HRC_ZENOH_USER"]
+        folder = in_container(svc, svc["environment"]["HRC_CREDENTIALS_DIR"] + "/", written)
+        assert sorted(p.name for p in (folder / "zenoh").iterdir()) == [identity], name
+    assert {svc["environment"]["HRC_ZENOH_USER"] for n, svc in users.items() if n not in INFRA} == \
+        set(access.identities(roster))
+    for folder in written.values():
+        for path in folder.rglob("*"):
+            if path.is_file():
+                assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+                if os.geteuid() == 0:
+                    want = creds.MONGO_UID if folder == written["credentials-mongo"] else (
+                        0 if folder == written["credentials-router"] else creds.SERVICE_UID)
+                    assert path.stat().st_uid == want, path
+
+
+def test_second_start_keeps_the_secrets_and_a_dotenv_value_wins(services, written, tmp_path):
+    init = services[INIT]
+    out = tmp_path / "secrets"
+    assert run_credentials(out, init["environment"]).returncode == 0
+    first = {p.relative_to(out): p.read_text() for p in out.rglob("*") if p.is_file()}
+    again = run_credentials(out, init["environment"])
+    assert again.returncode == 0 and "kept" in again.stdout
+    assert {p.relative_to(out): p.read_text() for p in out.rglob("*") if p.is_file()} == first
+    # .env values reach the credentials container and replace the stored ones
+    override = loaded(load_compose({"HRC_API_TOKEN": "from-dotenv-token", "MONGO_APP_PASSWORD": "from-dotenv-pw",
+                                    "HRC_HMI_PIN": "135790"}))["services"][INIT]["environment"]
+    assert run_credentials(out, override).returncode == 0
+    assert (out / "api" / creds.API_TOKEN).read_text() == "from-dotenv-token"
+    assert (out / access.hmi_identity("human_right_arm") / creds.HMI_PIN).read_text() == "135790"
+    assert urlsplit((out / "dispatcher" / creds.MONGO_URL).read_text()).password == "from-dotenv-pw"
+    assert (out / "mongo" / "app_password").read_text() == "from-dotenv-pw"
+
+
+def test_first_start_says_where_the_token_and_the_pin_are(services, tmp_path):
+    proc = run_credentials(tmp_path, services[INIT]["environment"])
+    assert "docker compose exec api cat /run/hrc/credentials/api-token" in proc.stdout
+    assert "docker compose exec hmi cat /run/hrc/credentials/hmi-pin" in proc.stdout
+    assert services["api"]["environment"]["HRC_API_TOKEN_FILE"] == f"{creds.SERVICE_DIR}/{creds.API_TOKEN}"
+    assert services["hmi"]["environment"]["HRC_HMI_PIN_FILE"] == f"{creds.SERVICE_DIR}/{creds.HMI_PIN}"
+    for value in (tmp_path / "api" / creds.API_TOKEN).read_text(), (tmp_path / "mongo" / "root_password").read_text():
+        assert value not in proc.stdout  # where, never what
+
+
+def test_credentials_container_runs_first_as_root_without_network(services, experiment_project):
+    init = services[INIT]
+    assert init["command"] == ["hrc", "credentials", "compose", "--out", "/secrets"]
+    assert init.get("user") == "0:0" and init.get("network_mode") == "none" and init.get("restart") == "no"
+    assert set(init["environment"]) >= set(OVERRIDES)
+    for name, svc in {**services, "experiment": experiment_project["services"]["experiment"]}.items():
+        if name != INIT:
+            assert svc["depends_on"].get(INIT, {}).get("condition") == "service_completed_successfully" or \
+                name == "experiment", f"{name} must wait for the credentials"
+
+
+def test_no_secret_value_is_written_in_compose_yaml():
+    secret = re.compile(r"(PASSWORD|TOKEN|SECRET|PIN|USERNAME)\b")
+    for number, line in enumerate(COMPOSE_FILE.read_text().splitlines(), 1):
+        code = line.split("#", 1)[0]
+        key, sep, value = code.partition(":")
+        if sep and secret.search(key):
+            value = value.strip()
+            assert re.fullmatch(r"\$\{[A-Z0-9_]+:-\}", value), (
+                f"compose.yaml:{number}: {key.strip()} may only pass an optional .env value (${{VAR:-}}), not {value!r}")
 
 
 # -- health, start order, restart, ports --------------------------------------------------
@@ -203,16 +424,16 @@ def test_mongo_healthcheck_pings(services):
     assert not health.get("disable")
 
 
-def test_router_healthcheck_probes_the_listen_port(services):
+def test_router_healthcheck_probes_the_listen_port(services, written):
     health = services["router"]["healthcheck"]
-    listen = json.loads(router_config().get_json("listen/endpoints"))
+    listen = json.loads(router_config(written).get_json("listen/endpoints"))
     assert command_text(health["test"]).endswith(listen[0].rpartition(":")[2])
     assert not health.get("disable")
 
 
 @pytest.mark.parametrize("name", SERVICES)
 def test_service_healthcheck_asks_the_bus(services, name):
-    assert_bus_healthcheck(block(services, name).get("healthcheck"), name)
+    assert_bus_healthcheck(block(services, name).get("healthcheck"), bus_name(name, services[name]))
 
 
 def test_api_healthcheck_also_requires_health_endpoint(services):
@@ -231,7 +452,7 @@ def test_service_waits_for_healthy_infrastructure(services, name):
 
 def test_restart_policies(experiment_project):
     for name, svc in experiment_project["services"].items():
-        expected = "no" if name == "experiment" else "unless-stopped"
+        expected = "no" if name in ("experiment", INIT) else "unless-stopped"
         assert svc.get("restart") == expected, f"{name}: restart {svc.get('restart')!r}, expected {expected!r}"
 
 
@@ -252,39 +473,6 @@ def test_ports(services):
     assert published(services["router"]) == [("127.0.0.1", 7447, "7447")]
 
 
-# -- secrets ----------------------------------------------------------------------------
-
-def test_secrets_are_required_variables():
-    assert MUST_BE_REQUIRED <= set(REQUIRED_VARS), f"not ${{VAR:?...}}: {MUST_BE_REQUIRED - set(REQUIRED_VARS)}"
-
-
-@pytest.mark.parametrize("variable", sorted(REQUIRED_VARS))
-def test_loading_without_a_required_variable_fails(variable):
-    env = {k: v for k, v in REQUIRED_VARS.items() if k != variable}
-    proc = load_compose(env)
-    assert proc.returncode == 1, f"compose.yaml loads without {variable}"
-    assert variable in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
-
-
-def test_mongo_authentication_comes_from_the_environment(services):
-    env = services["mongo"]["environment"]
-    assert env["MONGO_INITDB_ROOT_USERNAME"] == REQUIRED_VARS["MONGO_INITDB_ROOT_USERNAME"]
-    assert env["MONGO_INITDB_ROOT_PASSWORD"] == REQUIRED_VARS["MONGO_INITDB_ROOT_PASSWORD"]
-
-
-def test_no_secret_value_is_written_in_compose_yaml():
-    secret = re.compile(r"(PASSWORD|TOKEN|SECRET|PIN|USERNAME)\b")
-    for number, line in enumerate(COMPOSE_FILE.read_text().splitlines(), 1):
-        code = line.split("#", 1)[0]
-        key, sep, value = code.partition(":")
-        if sep and secret.search(key):
-            value = value.strip()
-            assert re.fullmatch(r"\$\{[A-Z0-9_]+:\?[^}]+\}", value), (
-                f"compose.yaml:{number}: {key.strip()} must be ${{VAR:?message}}, not {value!r}")
-    for value in REQUIRED_VARS.values():
-        assert value not in COMPOSE_FILE.read_text()
-
-
 # -- experiment profile -----------------------------------------------------------------
 
 def test_experiment_only_under_its_profile(services, experiment_project):
@@ -292,65 +480,41 @@ def test_experiment_only_under_its_profile(services, experiment_project):
     svc = experiment_project["services"]["experiment"]
     assert svc["profiles"] == ["experiment"]
     assert svc["command"] == EXPERIMENT_COMMAND
-    assert [v["target"] for v in svc.get("volumes", [])] == ["/out"]
+    assert svc["environment"]["HRC_ZENOH_USER"] == access.OPERATOR
+    assert [v["target"] for v in svc.get("volumes", []) if v["source"] == "experiment-out"] == ["/out"]
     for needed in (*INFRA, *SERVICES):
         assert svc["depends_on"].get(needed, {}).get("condition") == "service_healthy", (
             f"experiment must wait for {needed} healthy")
 
 
-# -- networks and the router configuration -----------------------------------------------
+# -- the router and its access control ------------------------------------------------------
 
-def router_config():
+def router_config(written: dict[str, Path]):
     import zenoh
 
     # zenoh's own parser: JSON5, and unknown or misspelt keys are errors.
-    return zenoh.Config.from_file(str(ROUTER_CONFIG))
+    return zenoh.Config.from_file(str(written["credentials-router"] / "router.json5"))
 
 
-def router_acl() -> dict:
-    return json.loads(router_config().get_json("access_control"))
-
-
-def test_router_config_parses_with_multicast_scouting_off():
-    cfg = router_config()
-    assert json.loads(cfg.get_json("mode")) == "router"
-    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/[::]:7447"]
-    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
-    acl = router_acl()
-    assert acl["enabled"] is True and acl["default_permission"] == "deny"
-
-
-def test_router_runs_the_mounted_config(services):
+def test_router_runs_the_generated_config_with_authentication(services, written):
     router = services["router"]
     flag, path = router["command"]
     assert flag == "-c"
-    mounts = {v["target"]: v for v in router["volumes"]}
-    assert Path(mounts[path]["source"]) == ROUTER_CONFIG and mounts[path].get("read_only")
-
-
-def test_acl_interfaces_are_the_router_networks(services):
-    subjects = {s["id"]: s for s in router_acl()["subjects"]}
-    nets = services["router"]["networks"]
-    assert subjects["cell-services"]["interfaces"] == [nets["stack"]["interface_name"]]
-    assert subjects["edge-clients"]["interfaces"] == [nets["edge"]["interface_name"]]
-    for name, svc in services.items():
-        if name != "router":
-            assert list(svc["networks"]) == ["stack"], f"{name} must be on the stack network only"
-
-
-def test_published_router_port_lands_on_the_edge_network(project):
-    nets = project["services"]["router"]["networks"]
-    # Docker maps published ports into the container's gateway network: the highest
-    # gw_priority, and on engines without gw_priority the first network name in lexical order.
-    assert (nets["edge"] or {}).get("gw_priority", 0) > (nets["stack"] or {}).get("gw_priority", 0)
-    assert project["networks"]["edge"]["name"] < project["networks"]["stack"]["name"]
-
-
-def loopback_interface() -> str:
-    names = [name for _, name in socket.if_nameindex() if name.startswith("lo")]
-    if not names:
-        pytest.skip("no loopback interface found by name")
-    return names[0]
+    mount = next(v for v in router["volumes"] if v["source"] == "credentials-router")
+    assert mount.get("read_only") and path == f"{mount['target']}/router.json5" == f"{creds.ROUTER_DIR}/router.json5"
+    cfg = router_config(written)
+    assert json.loads(cfg.get_json("mode")) == "router"
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/[::]:7447"]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    dictionary = json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file"))
+    assert dictionary == f"{mount['target']}/{access.DICTIONARY}"
+    assert json.loads(cfg.get_json("access_control/default_permission")) == "deny"
+    roster = access.Roster(humans=tuple(services[INIT]["environment"]["HRC_HUMANS"].split(",")))
+    raw = json.loads((written["credentials-router"] / "router.json5").read_text())
+    assert raw["access_control"] == access.acl_config(roster), "the compose router must run services.runtime.access"
+    lines = (written["credentials-router"] / access.DICTIONARY).read_text().splitlines()
+    assert sorted(line.split(":")[0] for line in lines) == sorted(access.identities(roster))
+    assert "interface_name" not in COMPOSE_FILE.read_text()
 
 
 def free_port() -> int:
@@ -359,89 +523,76 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class AclRouter:
-    """The router of router.json5, in process, on 127.0.0.1, with `as_loopback` (a subject
-    id or None) matched on the loopback interface and every other subject on none."""
-
-    def __init__(self, as_loopback: str | None):
-        import zenoh
-
-        from services.runtime.bus import zenoh_config
-
-        self.port = free_port()
-        cfg = router_config()
-        cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{self.port}"]))
-        acl = router_acl()
-        for subject in acl["subjects"]:
-            subject["interfaces"] = [loopback_interface() if subject["id"] == as_loopback else "hrc-absent0"]
-        cfg.insert_json5("access_control", json.dumps(acl))
-        self.router = zenoh.open(cfg)
-        self.received: list[str] = []
-        self.router.declare_subscriber("hrc/**", lambda s: self.received.append(str(s.key_expr)))
-        client_cfg = RuntimeConfig(zenoh_mode="client", zenoh_connect=f"tcp/127.0.0.1:{self.port}")
-        self.client = zenoh.open(zenoh_config(client_cfg))
-
-    def close(self) -> None:
-        self.client.close()
-        self.router.close()
-
-    def wait_for(self, key: str, timeout: float = 5.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if key in self.received:
-                return True
-            time.sleep(0.02)
-        return False
-
-    def alive(self, key: str) -> list[str]:
-        replies = self.router.liveliness().get(key, timeout=2.0)
-        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
-
-
 @pytest.fixture
-def acl_router(request):
-    r = AclRouter(request.param)
-    yield r
-    r.close()
+def compose_router(written, tmp_path):
+    """The generated router.json5, run by a router process on loopback (its dictionary path
+    and listener moved to this machine); yields a client factory and a subscriber."""
+    import zenoh
+
+    port = free_port()
+    cfg = json.loads((written["credentials-router"] / "router.json5").read_text())
+    cfg["listen"]["endpoints"] = [f"tcp/127.0.0.1:{port}"]
+    cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(written["credentials-router"] / access.DICTIONARY)
+    path = tmp_path / "router.json5"
+    path.write_text(json.dumps(cfg))
+    code = ("import sys, time, zenoh\ns = zenoh.open(zenoh.Config.from_file(sys.argv[1]))\n"
+            "print('up', flush=True)\nwhile True: time.sleep(1)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "up"
+
+    def client(identity: str | None):
+        c = zenoh.Config()
+        c.insert_json5("mode", '"client"')
+        c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        c.insert_json5("scouting/multicast/enabled", "false")
+        if identity:
+            password = (written[f"credentials-{'hmi' if identity.startswith('hmi-') else identity}"]
+                        / "zenoh" / identity).read_text()
+            c.insert_json5("transport/auth/usrpwd", json.dumps({"user": identity, "password": password}))
+        return zenoh.open(c)
+
+    opened = []
+
+    def opener(identity):
+        opened.append(client(identity))
+        return opened[-1]
+
+    yield opener
+    for s in opened:
+        s.close()
+    proc.terminate()
+    proc.wait(5)
 
 
-@pytest.mark.parametrize("acl_router", ["cell-services"], indirect=True)
-def test_acl_lets_cell_services_publish_results(acl_router):
-    token = acl_router.client.liveliness().declare_token("hrc/c1/alive/api")
-    acl_router.client.put("hrc/c1/results/stored", b"{}")
-    assert acl_router.wait_for("hrc/c1/results/stored")
-    assert acl_router.alive("hrc/c1/alive/*") == ["hrc/c1/alive/api"]
-    token.undeclare()
+def test_compose_router_enforces_the_identities(compose_router):
+    """The same rules as `hrc router` (tests/foundation/test_access.py), on the compose router's
+    own configuration and passwords."""
+    import zenoh
 
-
-@pytest.mark.parametrize("acl_router", ["edge-clients"], indirect=True)
-def test_acl_stops_edge_clients_publishing_results_only(acl_router):
-    results: list[str] = []
-    acl_router.client.declare_subscriber("hrc/*/results/**", lambda s: results.append(str(s.key_expr)))
-    token = acl_router.client.liveliness().declare_token("hrc/c1/alive/tablet")
-    acl_router.client.put("hrc/c1/results/forged", b"{}")
-    acl_router.client.delete("hrc/c1/results/stored")
-    acl_router.client.put("hrc/c1/hmi/event", b"{}")
-    # One link, delivered in order: once the later put is here, the results would be too.
-    assert acl_router.wait_for("hrc/c1/hmi/event")
-    assert acl_router.received == ["hrc/c1/hmi/event"]
-    assert acl_router.alive("hrc/c1/alive/*") == ["hrc/c1/alive/tablet"]
-    # Edge clients may still watch results published inside the cell.
-    acl_router.router.put("hrc/c1/results/stored", b"{}")
-    deadline = time.monotonic() + 5
-    while "hrc/c1/results/stored" not in results and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert "hrc/c1/results/stored" in results
-    token.undeclare()
-
-
-@pytest.mark.parametrize("acl_router", [None], indirect=True)
-def test_acl_fails_closed_on_an_unknown_interface(acl_router):
-    token = acl_router.client.liveliness().declare_token("hrc/c1/alive/api")
-    acl_router.client.put("hrc/c1/hmi/event", b"{}")
-    assert not acl_router.wait_for("hrc/c1/hmi/event", timeout=1.0)
-    assert acl_router.alive("hrc/c1/alive/*") == []
-    token.undeclare()
+    with pytest.raises(zenoh.ZError):
+        compose_router(None)
+    got: list[tuple[str, bytes]] = []
+    stats = compose_router("statistics")
+    stats.declare_subscriber("hrc/*/results/stored", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    tm = compose_router("task_manager")
+    tm.declare_subscriber("hrc/*/task/*/request", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    tm.declare_subscriber("hrc/*/executor/*/result", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    time.sleep(0.5)
+    for intruder in ("dispatcher", "api", "executor", access.hmi_identity("human_right_arm"), "operator"):
+        compose_router(intruder).put("hrc/cell1/results/stored", b"forged")
+    for intruder in ("api", "executor", "operator", "planner"):
+        compose_router(intruder).put("hrc/cell1/task/ur5_on_guide/request", b"forged")
+    compose_router("executor").put("hrc/cell1/executor/human_right_arm/result", b"forged")
+    time.sleep(0.5)
+    compose_router("task_manager").put("hrc/cell1/results/stored", b"ok")
+    compose_router("dispatcher").put("hrc/cell1/task/ur5_on_guide/request", b"ok")
+    compose_router(access.hmi_identity("human_right_arm")).put("hrc/cell1/executor/human_right_arm/result", b"ok")
+    deadline = time.monotonic() + 10
+    while len(got) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    assert sorted(got) == sorted([("hrc/cell1/results/stored", b"ok"), ("hrc/cell1/task/ur5_on_guide/request", b"ok"),
+                                  ("hrc/cell1/executor/human_right_arm/result", b"ok")])
 
 
 # -- MongoDB first-start script -------------------------------------------------------------
@@ -460,7 +611,7 @@ const admin = {
 };
 const db = { getSiblingDB: (name) => { if (name !== "admin") throw new Error("users belong in admin, not " + name); return admin; } };
 try {
-  vm.runInNewContext(fs.readFileSync(script, "utf8"), { process: { env }, db, print: () => {} });
+  vm.runInNewContext(fs.readFileSync(script, "utf8"), { process: { env }, db, print: () => {}, require });
   console.log(JSON.stringify({ calls }));
 } catch (e) {
   console.log(JSON.stringify({ error: String(e.message) }));
@@ -480,12 +631,24 @@ def run_init_script(tmp_path: Path, env: dict[str, str], existing: list[str] = (
     return json.loads(proc.stdout)
 
 
-def test_mongo_runs_the_init_script_with_its_variables(services):
-    mounts = {v["target"]: v for v in services["mongo"]["volumes"]}
+def test_mongo_reads_its_accounts_from_the_credentials_files(services, written, tmp_path):
+    mongo = services["mongo"]
+    mounts = {v["target"]: v for v in mongo["volumes"]}
     assert Path(mounts["/docker-entrypoint-initdb.d"]["source"]) == MONGO_INITDB
-    used = set(re.findall(r"\benv\.([A-Z_]+)", INIT_SCRIPT.read_text()))
-    assert used and used <= set(services["mongo"]["environment"]), used - set(services["mongo"]["environment"])
-    assert services["mongo"]["environment"]["HRC_MONGO_DB"] == services["api"]["environment"]["HRC_MONGO_DB"]
+    text = INIT_SCRIPT.read_text()
+    used = set(re.findall(r"\benv\.([A-Z_]+)", text)) | {f"{v}_FILE" for v in re.findall(r'fromFile\("([A-Z_]+)"\)', text)}
+    env = mongo["environment"]
+    assert used and used <= set(env), used - set(env)
+    assert env["HRC_MONGO_DB"] == services["api"]["environment"]["HRC_MONGO_DB"]
+    # the image's own *_FILE variables for the root account, ours for the services' account
+    files = {k: in_container(mongo, v, written) for k, v in env.items() if k.endswith("_FILE")}
+    assert set(files) == {"MONGO_INITDB_ROOT_USERNAME_FILE", "MONGO_INITDB_ROOT_PASSWORD_FILE",
+                          "MONGO_APP_USERNAME_FILE", "MONGO_APP_PASSWORD_FILE"}
+    assert all(f.is_file() for f in files.values())
+    out = run_init_script(tmp_path, {**{k: str(f) for k, f in files.items()}, "HRC_MONGO_DB": "coworkcell"})
+    user, pwd = files["MONGO_APP_USERNAME_FILE"].read_text(), files["MONGO_APP_PASSWORD_FILE"].read_text()
+    assert out == {"calls": [["createUser", {"user": user, "pwd": pwd, "roles": [{"role": "readWrite",
+                                                                                   "db": "coworkcell"}]}]]}
 
 
 def test_init_script_creates_a_read_write_user_for_the_cell_database(tmp_path):

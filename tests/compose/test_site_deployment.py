@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import pytest
 
-from compose.compose_lib import assert_bus_healthcheck, command_text, mounts, published, run_checker, service_config_classes
+from compose.compose_lib import assert_bus_healthcheck, bus_name, command_text, mounts, published, run_checker, service_config_classes
 
 from services.hrc.stack import SERVICES, service_argv
 from services.runtime.config import RuntimeConfig
@@ -515,7 +515,7 @@ def test_no_keyfile_or_env_file_would_be_committed():
 
 @pytest.mark.parametrize("name", SERVICES)
 def test_service_healthcheck_asks_the_bus(app_services, name):
-    assert_bus_healthcheck(app_services[name].get("healthcheck"), name)
+    assert_bus_healthcheck(app_services[name].get("healthcheck"), bus_name(name, app_services[name]))
 
 
 def test_api_healthcheck_also_requires_health_endpoint(site_cell):

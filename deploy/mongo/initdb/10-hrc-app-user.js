@@ -2,10 +2,13 @@
 // container (the image runs /docker-entrypoint-initdb.d/*.js with mongosh, as the root
 // user, only while the data volume is empty). The services get readWrite on their own
 // database and nothing else; the root account stays for administration.
-// Values come from compose.yaml: MONGO_APP_USERNAME, MONGO_APP_PASSWORD, HRC_MONGO_DB.
+// Values come from compose.yaml: MONGO_APP_USERNAME_FILE, MONGO_APP_PASSWORD_FILE (files the
+// credentials container wrote; MONGO_APP_USERNAME, MONGO_APP_PASSWORD themselves also work),
+// HRC_MONGO_DB.
 (function createAppUser(env, adminDb) {
-  const user = env.MONGO_APP_USERNAME;
-  const pwd = env.MONGO_APP_PASSWORD;
+  const fromFile = (name) => env[name + "_FILE"] ? require("fs").readFileSync(env[name + "_FILE"], "utf8").trim() : env[name];
+  const user = fromFile("MONGO_APP_USERNAME");
+  const pwd = fromFile("MONGO_APP_PASSWORD");
   const dbName = env.HRC_MONGO_DB || "coworkcell";
   if (!user || !pwd) {
     // Throwing aborts the first start, so the stack never runs with an account missing.
