@@ -18,14 +18,16 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-docstore:
+# The Go programs build with a Go >= 1.24 from PATH, else one installed into the venv
+# (deploy/go-toolchain.sh): the venv comes first.
+docstore: venv
 	bash deploy/docstore/build.sh
 
-compose-check:
+compose-check: venv
 	@if [ -f deploy/compose-check/build.sh ]; then bash deploy/compose-check/build.sh; fi
 
 test: install
-	cd deploy/docstore && go test -tags ferretdb_no_postgresql ./...
+	go="$$(bash deploy/go-toolchain.sh)" && cd deploy/docstore && "$$go" test -tags ferretdb_no_postgresql ./...
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 PLANS ?= 50
