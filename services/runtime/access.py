@@ -96,10 +96,10 @@ _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")  # no ':' (the dictionary's separ
 
 @dataclass(frozen=True)
 class Roster:
-    """The agents of a cell, which the identities' keys name."""
+    """The agents of a cell, which the identities' keys name (HRC_ROBOTS, HRC_HUMANS)."""
 
-    robots: tuple[str, ...] = ("ur5_on_guide",)
-    humans: tuple[str, ...] = ("human_right_arm",)
+    robots: tuple[str, ...]
+    humans: tuple[str, ...]
 
     def __post_init__(self) -> None:
         for agent in (*self.robots, *self.humans):

@@ -346,7 +346,7 @@ def test_each_container_holds_only_its_own_secrets(services, experiment_project,
         assert vols[0]["source"] not in seen, f"{name} shares {vols[0]['source']} with {seen.get(vols[0]['source'])}"
         seen[vols[0]["source"]] = name
     assert set(seen) == set(written), "a credentials volume nobody mounts, or one the credentials container misses"
-    roster = access.Roster(humans=tuple(services[INIT]["environment"]["HRC_HUMANS"].split(",")))
+    roster = access.Roster.of(RuntimeConfig.from_env(services[INIT]["environment"]))
     for name, svc in users.items():
         if name in INFRA:
             continue
@@ -509,7 +509,7 @@ def test_router_runs_the_generated_config_with_authentication(services, written)
     dictionary = json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file"))
     assert dictionary == f"{mount['target']}/{access.DICTIONARY}"
     assert json.loads(cfg.get_json("access_control/default_permission")) == "deny"
-    roster = access.Roster(humans=tuple(services[INIT]["environment"]["HRC_HUMANS"].split(",")))
+    roster = access.Roster.of(RuntimeConfig.from_env(services[INIT]["environment"]))
     raw = json.loads((written["credentials-router"] / "router.json5").read_text())
     assert raw["access_control"] == access.acl_config(roster), "the compose router must run services.runtime.access"
     lines = (written["credentials-router"] / access.DICTIONARY).read_text().splitlines()

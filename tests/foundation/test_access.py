@@ -148,5 +148,24 @@ def test_generated_rules_are_what_the_table_says(cfg):
     assert access.who_may(roster, access.PUBLISH, f"hrc/c/executor/{ROBOT}/result") == ["executor"]
     json.dumps(acl)  # what the compose router reads: plain JSON
     with pytest.raises(ValueError):
-        access.Roster(humans=("a:b",))
+        access.Roster(robots=("r",), humans=("a:b",))
     assert RuntimeConfig(humans="a, b").human_list() == ["a", "b"]
+
+
+def test_credentials_made_on_first_start_are_private_and_kept(bus_env, router, tmp_path):
+    import stat
+    from pathlib import Path
+
+    made = Path(bus_env["HRC_CREDENTIALS_DIR"])  # by the session's `hrc router` at its start
+    assert stat.S_IMODE(made.stat().st_mode) == 0o700
+    files = [p for p in made.rglob("*") if p.is_file()]
+    assert files and all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in files)
+    roster = access.Roster(robots=(ROBOT,), humans=(HUMAN,))
+    dictionary = access.ensure_credentials(tmp_path / "c", roster)
+    first = dictionary.read_text()
+    assert access.ensure_credentials(tmp_path / "c", roster).read_text() == first  # kept
+    more = access.ensure_credentials(tmp_path / "c", access.Roster(robots=(ROBOT,), humans=(HUMAN, OTHER_HUMAN)))
+    lines = more.read_text().splitlines()
+    assert set(first.splitlines()) < set(lines) and any(line.startswith(f"{OTHER_HMI}:") for line in lines)
+    assert sorted(line.split(":")[0] for line in lines) == sorted(access.identities(access.Roster(
+        robots=(ROBOT,), humans=(HUMAN, OTHER_HUMAN))))
