@@ -16,13 +16,13 @@ from services.runtime import clock
 log = logging.getLogger("hmi.auth")
 
 COOKIE = "hmi_session"
+FAILURE_WINDOW = 60.0  # s over which wrong PINs are counted per client
 
 
 def cookie_name(agent: str) -> str:
     """The session cookie of the HMI of `agent`: browsers send a host's cookies to every port,
     so the HMIs of two humans on one host must not share a cookie name."""
     return f"{COOKIE}_{re.sub(r'[^A-Za-z0-9_-]', '_', agent)}"
-FAILURE_WINDOW = 60.0  # s over which wrong PINs are counted per client
 
 
 def load_secret(path: Path) -> bytes:

@@ -62,7 +62,8 @@ def compose_credentials(out: Path, environ: dict[str, str], roster: access.Roste
                            (lambda d=default: d) if default else access.new_password, MONGO_UID)
              for name, (var, default) in MONGO_SECRETS.items()}
     _own_folders(out / "mongo", MONGO_UID)
-    url = f"mongodb://{quote(mongo['app_username'], safe='')}:{quote(mongo['app_password'], safe='')}@{MONGO_HOST}/?authSource=admin"
+    user, password = (quote(mongo[k], safe="") for k in ("app_username", "app_password"))
+    url = f"mongodb://{user}:{password}@{MONGO_HOST}/?authSource=admin"
     lines = []
     for identity in access.identities(roster):
         home = out / identity
@@ -72,7 +73,8 @@ def compose_credentials(out: Path, environ: dict[str, str], roster: access.Roste
             _secret(home / API_TOKEN, environ.get("HRC_API_TOKEN"), access.new_password, SERVICE_UID)
             lines.append(f"API token (write endpoints): docker compose exec api cat {SERVICE_DIR}/{API_TOKEN}")
         if identity.startswith("hmi-"):
-            _secret(home / HMI_PIN, environ.get("HRC_HMI_PIN"), lambda: f"{secrets.randbelow(10**6):06d}", SERVICE_UID)
+            _secret(home / HMI_PIN, environ.get("HRC_HMI_PIN"), lambda: f"{secrets.randbelow(10**6):06d}",
+                    SERVICE_UID)
             lines.append(f"HMI PIN of {identity.removeprefix('hmi-')}: docker compose exec "
                          f"{'hmi' if identity == access.hmi_identity(roster.humans[0]) else identity} "
                          f"cat {SERVICE_DIR}/{HMI_PIN}")

@@ -8,6 +8,7 @@ import queue
 import time
 
 import pytest
+import zenoh
 
 from services.runtime.bus import Bus, NoReply, RemoteError, RequestError
 from services.runtime import schemas
@@ -30,7 +31,8 @@ def test_subscriber_rejects_bad_messages_and_keeps_serving(cfg):
             got.get()
         for bad in (b"not json", b"[1,2", b'{"recipe": 5}', json.dumps({**ok, "event": "exploded"}).encode(),
                     json.dumps({**ok, "unknown": 1}).encode(), b"\xff\xfe", b"x" * (2 << 20)):
-            peer._session.put(key, bad)
+            # Blocking, not the default drop: a 2 MiB put was sometimes dropped on a loaded machine.
+            peer._session.put(key, bad, congestion_control=zenoh.CongestionControl.BLOCK)
         reasons = [json.loads(errors.get(timeout=5))["error"] for _ in range(7)]
         assert all(r["code"] == "invalid" and r["reason"] and r["key"] == key for r in reasons)
         assert any("not valid JSON" in r["reason"] for r in reasons)
