@@ -21,6 +21,8 @@ import time
 import numpy as np
 
 from benchlib import bench_stack, preload, scripted_executor, wait_alive
+from services.clients import DispatcherClient
+from services.runtime import contract
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -43,13 +45,15 @@ def main() -> None:
                 print(f"preloaded {store.result_count():,} results in {time.monotonic() - t0:.0f} s")
             wait_alive(bus, ["dispatcher", "task_manager", "executor"])
             events: queue.Queue = queue.Queue()
-            bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put((time.perf_counter(), m)))
+            # stamped as they arrive (not through DispatcherClient.follow, whose queue has no times)
+            bus.subscribe(contract.PLAN_EVENT, lambda k, m: events.put((time.perf_counter(), m)))
+            dispatcher = DispatcherClient(bus)
             time.sleep(0.5)
             def run_plan(recipe: str, n: int) -> list[float]:
                 plan = {"recipe": recipe, "tasks": [{"id": f"t{i}", "name": "pick_orange_box", "agent": "ur5_on_guide"}
                                                     for i in range(n)]}
                 t0 = time.perf_counter()
-                bus.request(bus.key("dispatcher", "plan"), plan, timeout=30)
+                dispatcher.submit(plan)
                 accepted.append((time.perf_counter() - t0) * 1000)
                 stamps = []
                 while True:

@@ -8,13 +8,15 @@ from contextlib import asynccontextmanager
 import base64
 import threading
 import time
-from typing import Any, Literal, Optional
+from typing import Any, Callable, Literal, Optional
 
 from fastapi import Body, Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 
+from services.clients import CellClient, DispatcherClient, PlannerClient, StatisticsClient
 from services.runtime import bus as busmod
+from services.runtime import contract
 from services.runtime import schemas
 from services.runtime import store as st
 from services.runtime.extjson import to_plain
@@ -96,8 +98,8 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
         bus = busmod.Bus(cfg, "api", wait=30.0) if with_bus else None
         app.state.bus = bus
         if bus:
-            bus.subscribe("hrc/*/statistics/updated", "statistics_updated",
-                          lambda key, msg: synergy_cache.invalidate(key.split("/")[1]))
+            bus.subscribe(contract.STATISTICS_UPDATED, lambda key, msg: synergy_cache.invalidate(key.split("/")[1]),
+                          cell="*")
             bus.declare_alive()
         log.info("ready", extra={"port": cfg.api_port, "cell": cfg.cell})
         try:
@@ -274,8 +276,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     @app.post("/statistics/recompute", tags=["statistics"], dependencies=[Depends(writer)])
     def recompute(request: dict[str, Any] = Body(default_factory=dict)) -> dict[str, Any]:
         """Recompute durations and synergies now (synchronously) with the chosen method."""
-        return ask(f"hrc/{cfg.cell}/statistics/recompute", "statistics_request", request, cfg.statistics_timeout,
-                   "statistics")
+        return ask(lambda bus: StatisticsClient(bus).recompute(request, cfg.statistics_timeout), "statistics")
 
     # -- charts (rendered by the statistics service) --------------------------------------
     @app.get("/charts/{kind}.{fmt}", tags=["statistics"],
@@ -288,21 +289,20 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
         req = {"kind": kind.replace("-", "_"), "format": fmt}
         req.update({k: v for k, v in {"agent": agent, "concurrent_agent": concurrent_agent, "recipe": recipe}.items()
                     if v is not None})
-        reply = ask(f"hrc/{cfg.cell}/statistics/chart", "statistics_chart_request", req, 60.0, "statistics")
+        reply = ask(lambda bus: StatisticsClient(bus).chart(req, 60.0), "statistics")
         return Response(base64.b64decode(reply["data"]), media_type=reply["content_type"])
 
     @app.get("/cell.png", tags=["cell"], responses={200: {"content": {"image/png": {}}}})
     def cell_picture(width: int = Query(960, ge=64, le=1920), height: int = Query(600, ge=64, le=1080)) -> Response:
         """The simulated cell as it is now (robot, human, cubes, safety zone)."""
-        reply = ask(f"hrc/{cfg.cell}/executor/render", "cell_render_request", {"width": width, "height": height},
-                    30.0, "executor")
+        reply = ask(lambda bus: CellClient(bus).render(width, height, 30.0), "executor")
         return Response(base64.b64decode(reply["data"]), media_type=reply["content_type"])
 
     # -- plan runs (executed by the dispatcher) ----------------------------------------------
     @app.post("/plan-runs", status_code=202, tags=["plan runs"], dependencies=[Depends(writer)])
     def submit_plan(plan: dict[str, Any] = Body(...)) -> dict[str, Any]:
         """Hand a plan to the dispatcher; it is checked (tasks, agents, precedence) before it runs."""
-        return ask(f"hrc/{cfg.cell}/dispatcher/plan", "plan", plan, 30.0, "dispatcher")
+        return ask(lambda bus: DispatcherClient(bus).submit(plan), "dispatcher")
 
     @app.get("/plan-runs", tags=["plan runs"])
     def list_plan_runs(cell: Optional[str] = Cell(),
@@ -322,8 +322,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
 
     @app.post("/plan-runs/{recipe}/cancel", tags=["plan runs"], dependencies=[Depends(writer)])
     def cancel_plan_run(recipe: str) -> dict[str, Any]:
-        return ask(f"hrc/{cfg.cell}/dispatcher/command", "plan_command", {"recipe": recipe, "command": "cancel"},
-                   10.0, "dispatcher")
+        return ask(lambda bus: DispatcherClient(bus).cancel(recipe), "dispatcher")
 
     # -- plans (computed by the planner service, run by the dispatcher) -----------------------
     def plan_id_path():  # a fresh Path per endpoint (see Cell)
@@ -337,9 +336,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
         """Plan a goal with the cell's learned durations and synergies. Body: `goal` (our JSON goal, or the
         authors' goal YAML as a string), `mode` (baseline, synergy, not-neighbouring), `time_limit` (s).
         The plan is stored; dispatch it with `POST /plans/{plan_id}/dispatch`."""
-        checked("planner_solve_request", request)
-        limit = float(request.get("time_limit", 120.0))
-        return ask(f"hrc/{cfg.cell}/planner/solve", "planner_solve_request", request, limit + 30.0, "planner")
+        return ask(lambda bus: PlannerClient(bus).solve(request), "planner")
 
     @app.get("/plans/{plan_id}", tags=["plans"])
     def get_plan(plan_id: str = plan_id_path(), cell: Optional[str] = Cell()) -> dict[str, Any]:
@@ -369,17 +366,18 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
             plan["policy"] = options["policy"]
         if "replan" in options:
             plan["planner"] = {**(plan.get("planner") or {}), "replan": options["replan"]}
-        return ask(f"hrc/{cfg.cell}/dispatcher/plan", "plan", plan, 30.0, "dispatcher")
+        return ask(lambda bus: DispatcherClient(bus).submit(plan), "dispatcher")
 
-    def ask(key: str, schema: str, request: dict[str, Any], timeout: float, who: str) -> dict[str, Any]:
-        """A query to another service (key relative to hrc/<cell>/ or absolute), its error reply
-        turned into the matching HTTP status."""
-        checked(schema, request)
+    def ask(call: Callable[[busmod.Bus], dict[str, Any]], who: str) -> dict[str, Any]:
+        """A query to another service through its client, an invalid request turned into 422 and
+        its error reply into the matching HTTP status."""
         bus = app.state.bus
         if bus is None:
             raise HTTPException(503, "no bus in this API instance")
         try:
-            return bus.request(key, request, timeout=timeout)
+            return call(bus)
+        except schemas.SchemaError as exc:
+            raise HTTPException(422, exc.reason) from None
         except busmod.NoReply:
             raise HTTPException(503, f"the {who} service did not answer; is it running?") from None
         except busmod.RemoteError as exc:

@@ -23,7 +23,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from services.runtime import clock
+from services.runtime import clock, contract
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
 
@@ -92,11 +92,11 @@ class Dispatcher:
         self._persister.start()
         self.call(self._resume_all)
         b = self.bus
-        b.serve(b.key("dispatcher", "plan"), "plan", lambda k, plan: self.call(self._submit, plan))
-        b.serve(b.key("dispatcher", "command"), "plan_command", lambda k, cmd: self.call(self._command, cmd))
+        b.serve(contract.DISPATCHER_PLAN, lambda k, plan: self.call(self._submit, plan))
+        b.serve(contract.DISPATCHER_COMMAND, lambda k, cmd: self.call(self._command, cmd))
         # Feedback is parsed and handled on the engine thread itself (no worker in between).
-        b.subscribe(b.key("task", "*", "feedback"), "task_feedback", lambda k, fb: self._feedback(fb), deliver=self.post)
-        b.subscribe(b.key("results", "stored"), "result_stored", lambda k, m: self._stored(m["result"]), deliver=self.post)
+        b.subscribe(contract.TASK_FEEDBACK, lambda k, fb: self._feedback(fb), deliver=self.post)
+        b.subscribe(contract.RESULTS_STORED, lambda k, m: self._stored(m["result"]), deliver=self.post)
 
     def stop(self) -> None:
         self._stop.set()
@@ -384,9 +384,9 @@ class Dispatcher:
             elif agent not in run.idle_told:
                 # Nothing for this agent right now: say so, so a simulated cell lets time run on.
                 run.idle_told.add(agent)
-                self.bus.publish(self.bus.key("agent", agent, "idle"),
+                self.bus.publish(contract.AGENT_IDLE,
                                  {"agent": agent, "recipe": run.recipe, "reason": "done" if nxt is None else "waiting",
-                                  "t": clock.now()})
+                                  "t": clock.now()}, agent=agent)
 
     def _dispatch(self, run: Run, tid: str) -> None:
         ts = run.tasks[tid]
@@ -413,7 +413,7 @@ class Dispatcher:
         if timeout:
             req["timeout"] = timeout
         run.acked.discard(self._goal_id(run, tid))
-        self.bus.publish(self.bus.key("task", t["agent"], "request"), req)
+        self.bus.publish(contract.TASK_REQUEST, req, agent=t["agent"])
         attempt = ts["attempt"]
         self.after(self.cfg.dispatcher_ack_timeout, lambda: self._check_ack(run, tid, attempt))
 
@@ -437,8 +437,8 @@ class Dispatcher:
         if not self._still_running(run, tid, attempt):
             return
         agent = run.by_id[tid]["agent"]
-        self.bus.publish(self.bus.key("executor", agent, "cancel"),
-                         {"goal_id": self._goal_id(run, tid), "reason": "task timeout"})
+        self.bus.publish(contract.EXECUTOR_CANCEL, {"goal_id": self._goal_id(run, tid), "reason": "task timeout"},
+                         agent=agent)
         # If the executor is gone and never answers the cancel, fail the attempt anyway.
         self.after(self.cfg.dispatcher_cancel_grace,
                    lambda: self._fail_if_still(run, tid, attempt, "task timeout; executor did not answer the cancel"))
@@ -492,8 +492,8 @@ class Dispatcher:
             for tid, ts in run.tasks.items():
                 if ts["status"] == "running":
                     agent = run.by_id[tid]["agent"]
-                    self.bus.publish(self.bus.key("executor", agent, "cancel"),
-                                     {"goal_id": self._goal_id(run, tid), "reason": f"plan {status}"})
+                    self.bus.publish(contract.EXECUTOR_CANCEL,
+                                     {"goal_id": self._goal_id(run, tid), "reason": f"plan {status}"}, agent=agent)
         run.status, run.reason, run.t_end = status, reason, clock.now()
         self._when_stored(run, lambda: self._event(run, status, reason=reason or None))
         self._save(run)
@@ -508,4 +508,4 @@ class Dispatcher:
                     msg[f] = ts[f]
         if reason:
             msg["reason"] = reason
-        self.bus.publish(self.bus.key("plan", run.recipe, "event"), msg, "plan_event")
+        self.bus.publish(contract.PLAN_EVENT, msg, recipe=run.recipe)

@@ -16,8 +16,10 @@ import time
 from concurrent.futures import Future
 from typing import Any
 
+from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.bus import Bus
+from services.runtime.executor import Executor, ExecutorState, Job
 
 from .config import ExecutorConfig
 
@@ -26,21 +28,23 @@ log = logging.getLogger("executor")
 FINISHED_MEMORY = 10_000
 
 
-class SimulatedCell:
+class SimulatedCell(Executor):
+    """The robot on executor/<robot>/…, and the simulated human on sim/<human>/… (a second
+    Executor over the same cell: the doors differ)."""
+
     def __init__(self, cfg: ExecutorConfig, bus: Bus, store: st.Store):
         from sim import Cell  # pybullet loads here, not at import of the service package
 
-        self.cfg, self.bus, self.store = cfg, bus, store
+        super().__init__([cfg.executor_robot], contract.EXECUTOR, ExecutorState(keep=FINISHED_MEMORY))
+        self.cfg, self.store = cfg, store
         self.cell = Cell(cfg.sim_config or None, seed=cfg.sim_seed, epoch=cfg.sim_epoch)
-        self.prefix = {cfg.executor_robot: "executor"}
-        if cfg.executor_human:
-            self.prefix[cfg.executor_human] = "sim"  # the human's own keys are its HMI's (access.GRANTS)
+        # the human's own keys are its HMI's (access.GRANTS): the simulated human is on sim/
+        self.executors = [self] + ([_SimulatedHuman(self, cfg.executor_human)] if cfg.executor_human else [])
         self.inbox: queue.Queue = queue.Queue()
-        self.running: dict[str, dict[str, Any]] = {}      # agent -> goal
-        self.waiting: dict[str, list[dict[str, Any]]] = {a: [] for a in self.prefix}
-        self.finished: dict[str, dict[str, Any]] = {}     # goal_id -> result
+        self.running: dict[str, Job] = {}       # agent -> the job the cell is working on (simulation thread)
         self.recipe: str | None = None
         self.undetermined_since: dict[str, float] = {}
+        self._bus = bus
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="simulation", daemon=True)
 
@@ -66,13 +70,12 @@ class SimulatedCell:
         if not self.register_skills():
             log.warning("store unreachable; task properties will be registered when it is back")
             threading.Thread(target=self._register_skills_later, name="skills", daemon=True).start()
-        b = self.bus
-        for agent, prefix in self.prefix.items():
-            b.subscribe(b.key(prefix, agent, "goal"), "executor_goal", lambda k, m, a=agent: self.inbox.put(("goal", a, m)))
-            b.subscribe(b.key(prefix, agent, "cancel"), "executor_cancel",
-                        lambda k, m, a=agent: self.inbox.put(("cancel", a, m)))
-            b.subscribe(b.key("agent", agent, "idle"), "agent_idle", lambda k, m, a=agent: self.inbox.put(("idle", a, m)))
-        b.serve(b.key("executor", "render"), "cell_render_request", lambda k, r: self.render(r))
+        b = self._bus
+        for ex in self.executors:
+            ex.attach(b)
+            for agent in ex.agents:
+                b.subscribe(contract.AGENT_IDLE, lambda k, m, a=agent: self.inbox.put(("idle", a, m)), agent=agent)
+        b.serve(contract.CELL_RENDER, lambda k, r: self.render(r))
         self._thread.start()
 
     def render(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -87,6 +90,17 @@ class SimulatedCell:
         self.inbox.put(("stop", "", {}))
         self._thread.join(timeout=5)
         self.cell.close()
+
+    # -- the executor protocol: everything the pybullet world does happens on its thread ------
+    def now(self) -> float:
+        return self.cell.now
+
+    def begin(self, job: Job) -> None:
+        self.inbox.put(("begin", job.agent, job))
+
+    def cancel(self, job: Job, reason: str) -> bool:
+        self.inbox.put(("cancel", job.agent, {"job": job, "reason": reason}))
+        return True  # the cell stops the task and its result follows
 
     # -- the simulation thread ---------------------------------------------------------
     def _loop(self) -> None:
@@ -106,54 +120,44 @@ class SimulatedCell:
     def _can_advance(self) -> bool:
         return bool(self.running) and not self.cell.undetermined_agents
 
-    def _handle(self, kind: str, agent: str, msg: dict[str, Any]) -> None:
+    def _handle(self, kind: str, agent: str, msg: Any) -> None:
         try:
-            if kind == "goal":
-                self._on_goal(agent, msg)
+            if kind == "begin":
+                self._begin(msg)
             elif kind == "cancel":
-                self._on_cancel(agent, msg)
+                job = msg["job"]
+                if self.running.get(agent) is job:
+                    del self.running[agent]
+                    self._finish(job, self.cell.cancel(agent), msg["reason"] or "cancelled")
             elif kind == "render":
                 req = msg["req"]
                 msg["future"].set_result(self.cell.render_png(req.get("width", 960), req.get("height", 600)))
             elif kind == "idle":
-                if self.cell.status(agent) == "undetermined" and not self.waiting[agent]:
+                if self.cell.status(agent) == "undetermined" and self._executor_of(agent).current(agent) is None:
                     self.cell.set_idle(agent)
         except Exception:
             log.exception("simulation command failed", extra={"kind": kind, "agent": agent})
 
-    def _on_goal(self, agent: str, goal: dict[str, Any]) -> None:
-        gid = goal["goal_id"]
-        if gid in self.finished:
-            self._publish(agent, "result", self.finished[gid])  # asked again: same answer
-            return
-        if self.running.get(agent, {}).get("goal_id") == gid or any(g["goal_id"] == gid for g in self.waiting[agent]):
-            return
-        if agent in self.running:
-            self.waiting[agent].append(goal)  # one task at a time per agent; the next waits its turn
-            return
-        recipe = goal.get("recipe")
+    def _executor_of(self, agent: str) -> Executor:
+        return next(ex for ex in self.executors if agent in ex.agents)
+
+    def _begin(self, job: Job) -> None:
+        ex = self._executor_of(job.agent)
+        if ex.current(job.agent) is not job:
+            return  # cancelled before the cell got to it
+        recipe = job.goal.get("recipe")
         if recipe and recipe != self.recipe and not self.running:
             if self.recipe is not None:
                 self.cell.reset()  # a new plan run: cubes back, agents home; time runs on
             self.recipe = recipe
         try:
-            handle = self.cell.start_task(agent, goal["name"])
+            handle = self.cell.start_task(job.agent, job.goal["name"])
         except Exception as exc:  # unknown task, empty hand, no free cube: the goal fails, the cell goes on
             now = self.cell.now
-            self._finish(agent, goal, {"goal_id": gid, "outcome": 0, "t_start": now, "t_end": now,
-                                       "reason": f"{type(exc).__name__}: {exc}"})
+            ex.finish(job, 0, now, now, reason=f"{type(exc).__name__}: {exc}")
             return
-        self.running[agent] = goal
-        self._publish(agent, "progress", {"goal_id": gid, "progress": 0.0, "t": handle.t_start, "t_start": handle.t_start})
-
-    def _on_cancel(self, agent: str, msg: dict[str, Any]) -> None:
-        gid = msg["goal_id"]
-        self.waiting[agent] = [g for g in self.waiting[agent] if g["goal_id"] != gid]
-        goal = self.running.get(agent)
-        if goal is None or goal["goal_id"] != gid:
-            return
-        ev = self.cell.cancel(agent)
-        self._finish(agent, goal, self._result(goal, ev, msg.get("reason") or "cancelled"))
+        self.running[job.agent] = job
+        ex.progress(job, 0.0, t_start=handle.t_start)
 
     def _settle_stale_agents(self) -> None:
         """An agent nobody decided about for long (a lost message) is taken as idle, so the
@@ -178,27 +182,27 @@ class SimulatedCell:
         else:
             events = self.cell.advance_until_event()
         for ev in events:
-            goal = self.running.get(ev.agent)
-            if goal is None:
-                continue
-            self._finish(ev.agent, goal, self._result(goal, ev))
+            job = self.running.pop(ev.agent, None)
+            if job is not None:
+                self._finish(job, ev)
 
-    def _finish(self, agent: str, goal: dict[str, Any], result: dict[str, Any]) -> None:
-        self.running.pop(agent, None)
-        self.finished[goal["goal_id"]] = result
-        if len(self.finished) > FINISHED_MEMORY:
-            self.finished.pop(next(iter(self.finished)))
-        self._publish(agent, "result", result)
-        if self.waiting[agent]:
-            self._on_goal(agent, self.waiting[agent].pop(0))
+    def _finish(self, job: Job, ev, reason: str | None = None) -> None:
+        self._executor_of(job.agent).finish(job, int(ev.outcome), ev.t_start, ev.t_end, reason=reason or ev.reason,
+                                            planning_time=ev.planning_time, path_length=ev.path_length)
 
-    @staticmethod
-    def _result(goal: dict[str, Any], ev, reason: str | None = None) -> dict[str, Any]:
-        res = {"goal_id": goal["goal_id"], "outcome": int(ev.outcome), "t_start": ev.t_start, "t_end": ev.t_end,
-               "planning_time": ev.planning_time, "path_length": ev.path_length}
-        if reason or ev.reason:
-            res["reason"] = reason or ev.reason
-        return res
 
-    def _publish(self, agent: str, what: str, msg: dict[str, Any]) -> None:
-        self.bus.publish(self.bus.key(self.prefix[agent], agent, what), msg, f"executor_{what}")
+class _SimulatedHuman(Executor):
+    """The simulated human's side of the protocol (sim/<human>/…), worked by the same cell."""
+
+    def __init__(self, cell: SimulatedCell, human: str):
+        super().__init__([human], contract.SIMULATED_HUMAN, ExecutorState(keep=FINISHED_MEMORY))
+        self.sim = cell
+
+    def now(self) -> float:
+        return self.sim.now()
+
+    def begin(self, job: Job) -> None:
+        self.sim.begin(job)
+
+    def cancel(self, job: Job, reason: str) -> bool:
+        return self.sim.cancel(job, reason)

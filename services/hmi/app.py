@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from starlette.concurrency import run_in_threadpool
 
 from services.runtime import bus as busmod
+from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.access import hmi_identity
 
@@ -95,18 +96,13 @@ def create_app(cfg: HmiConfig) -> FastAPI:
         bus = busmod.Bus(cfg, hmi_identity(cfg.hmi_agent))
         app.state.bus = bus
 
-        def publish(key: str, message: dict[str, Any], schema: str) -> None:
-            bus.publish(key, message, schema)
-
-        k = executor.keys
-        bus.subscribe(k["goal"], "executor_goal", executor.on_goal)
-        bus.subscribe(k["cancel"], "executor_cancel", executor.on_cancel)
-        bus.subscribe(k["hmi_event"], "hmi_event", executor.on_hmi_event)
-        bus.subscribe(f"hrc/{cfg.cell}/plan/*/event", "plan_event", refresher.poke)
+        me = cfg.hmi_agent
+        bus.subscribe(contract.HMI_EVENT, executor.on_hmi_event, agent=me)
+        bus.subscribe(contract.PLAN_EVENT, refresher.poke)
         if executor.simulation:
-            bus.subscribe(k["sim_progress"], "executor_progress", executor.on_sim_progress)
-            bus.subscribe(k["sim_result"], "executor_result", executor.on_sim_result)
-        executor.attach(publish)
+            bus.subscribe(contract.SIM_PROGRESS, executor.on_sim_progress, agent=me)
+            bus.subscribe(contract.SIM_RESULT, executor.on_sim_result, agent=me)
+        executor.attach(bus)
         refresher.start()
         ticker = threading.Thread(target=timer, name="hmi-timer", daemon=True)
         ticker.start()

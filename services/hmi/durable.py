@@ -1,4 +1,4 @@
-"""The HMI's small durable state: the current goal, the queue, and the finished results.
+"""The HMI's small durable state: the current goal, those waiting, and the finished results.
 
 One JSON file, replaced atomically (write, fsync, rename) on every change, so a process
 killed at any moment leaves either the old or the new state, never a torn file.
@@ -9,14 +9,15 @@ import json
 import logging
 import os
 import tempfile
-from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from services.runtime.executor import ExecutorState
+
 log = logging.getLogger("hmi.durable")
 
-FORMAT = 1
+FORMAT = 2
 KEEP_FINISHED = 2000  # goal_ids remembered for re-answering; the oldest are forgotten first
 
 
@@ -25,55 +26,37 @@ class StateFileError(RuntimeError):
 
 
 @dataclass
-class Active:
-    """A goal shown to the operator (or handed to the simulated human)."""
+class State(ExecutorState):
+    """The executor's state (services.runtime.executor: the current goal shown to the operator or
+    handed to the simulated human, those waiting, the results given), and the last finished
+    task for the page. A job's `data` holds what the page shows of it: progress, detail,
+    sim_started (the simulated human answered for it), cancel_reason (a cancel forwarded to it)."""
 
-    goal: dict[str, Any]
-    t_start: float                 # when the HMI received it, or for a queued goal when it became current
-    progress: float | None = None
-    detail: str = ""
-    sim_started: bool = False      # the simulated human answered for it at least once
-    cancel_reason: str | None = None
-
-    def to_doc(self) -> dict[str, Any]:
-        return {"goal": self.goal, "t_start": self.t_start, "progress": self.progress,
-                "detail": self.detail, "sim_started": self.sim_started, "cancel_reason": self.cancel_reason}
-
-    @classmethod
-    def from_doc(cls, doc: dict[str, Any]) -> "Active":
-        return cls(goal=doc["goal"], t_start=float(doc["t_start"]), progress=doc.get("progress"),
-                   detail=doc.get("detail", ""), sim_started=bool(doc.get("sim_started")),
-                   cancel_reason=doc.get("cancel_reason"))
-
-
-@dataclass
-class State:
-    current: Active | None = None
-    queue: list[Active] = field(default_factory=list)
-    finished: "OrderedDict[str, dict[str, Any]]" = field(default_factory=OrderedDict)
-    last: dict[str, Any] | None = None  # the last finished task, for display
+    keep: int = KEEP_FINISHED
+    last: dict[str, Any] | None = None
 
     def to_doc(self) -> dict[str, Any]:
-        return {"format": FORMAT,
-                "current": self.current.to_doc() if self.current else None,
-                "queue": [a.to_doc() for a in self.queue],
-                "finished": list(self.finished.items()),
-                "last": self.last}
+        return {"format": FORMAT, **super().to_doc(), "last": self.last}
 
     @classmethod
-    def from_doc(cls, doc: dict[str, Any]) -> "State":
-        if doc.get("format") != FORMAT:
+    def from_doc(cls, doc: dict[str, Any], keep: int = KEEP_FINISHED) -> "State":
+        if doc.get("format") == 1:  # before the executor base: one agent's current goal and queue
+            doc = _from_format_1(doc)
+        elif doc.get("format") != FORMAT:
             raise StateFileError(f"unknown state format {doc.get('format')!r}")
-        return cls(current=Active.from_doc(doc["current"]) if doc.get("current") else None,
-                   queue=[Active.from_doc(a) for a in doc.get("queue", [])],
-                   finished=OrderedDict((str(k), v) for k, v in doc.get("finished", [])),
-                   last=doc.get("last"))
+        base = ExecutorState.from_doc(doc, keep)
+        return cls(current=base.current, waiting=base.waiting, finished=base.finished, keep=keep, last=doc.get("last"))
 
-    def remember(self, goal_id: str, result: dict[str, Any]) -> None:
-        self.finished[goal_id] = result
-        self.finished.move_to_end(goal_id)
-        while len(self.finished) > KEEP_FINISHED:
-            self.finished.popitem(last=False)
+
+def _from_format_1(doc: dict[str, Any]) -> dict[str, Any]:
+    def job(a: dict[str, Any]) -> dict[str, Any]:
+        return {"agent": a["goal"]["agent"], "goal": a["goal"], "t_start": float(a["t_start"]),
+                "data": {k: a[k] for k in ("progress", "detail", "sim_started", "cancel_reason") if k in a}}
+    current = [job(doc["current"])] if doc.get("current") else []
+    queue = [job(a) for a in doc.get("queue", [])]
+    return {"format": FORMAT, "current": {j["agent"]: j for j in current},
+            "waiting": {j["agent"]: [q for q in queue if q["agent"] == j["agent"]] for j in current + queue},
+            "finished": doc.get("finished", []), "last": doc.get("last")}
 
 
 class StateFile:

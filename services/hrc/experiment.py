@@ -8,7 +8,6 @@ recomputes, and the learned durations and synergies are printed and written out.
 from __future__ import annotations
 
 import base64
-import queue
 import random
 import time
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from services.clients import DispatcherClient, PlannerClient, RunFailed, StatisticsClient
 from services.runtime import plan_runs
 from services.runtime import store as st
 from services.runtime.bus import Bus
@@ -61,34 +61,21 @@ def goal_task_properties() -> list[dict[str, Any]]:
 
 def run_random_plans(bus: Bus, rng: random.Random, prefix: str, count: int, plan_timeout: float) -> None:
     """Run `count` random plans one after the other in the bus's cell (recipes prefix-000, …)."""
-    events: queue.Queue = queue.Queue()
-    bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
+    dispatcher = DispatcherClient(bus, watch=True)
     for k in range(count):
-        plan = random_plan(rng, f"{prefix}-{k:03d}")
-        bus.request(bus.key("dispatcher", "plan"), plan, timeout=60)
-        wait_for_end(bus, events, plan["recipe"], plan_timeout)
+        run_plan(dispatcher, random_plan(rng, f"{prefix}-{k:03d}"), plan_timeout)
 
 
-def wait_for_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float) -> None:
-    """Until the run finished (RuntimeError if it aborted or took too long). Events may be
-    lost (a router restart), so the dispatcher is also asked for the run's status now and then."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            ev = events.get(timeout=5.0)
-            status, reason = (ev["event"], ev.get("reason", "")) if ev["recipe"] == recipe else (None, "")
-        except queue.Empty:
-            try:
-                run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=5)
-                status, reason = run["status"], run.get("reason", "")
-            except Exception:  # the dispatcher restarting: ask again later
-                continue
-        if status == "finished":
-            return
-        if status in ("aborted", "cancelled"):
-            raise RuntimeError(f"plan {recipe} {status}: {reason}")
-    raise RuntimeError(f"plan {recipe} did not finish within {timeout:g} s; is the HMI in simulation mode "
-                       f"(HRC_HMI_MODE=simulation) and the executor running?")
+def run_plan(dispatcher: DispatcherClient, plan: dict[str, Any], timeout: float) -> dict[str, Any]:
+    """Run a plan to its end: its plan_run; RunFailed (with a hint for the usual cause of a run
+    that never ends) if it did not finish."""
+    try:
+        return dispatcher.run(plan, timeout)
+    except RunFailed as exc:
+        if "did not end" in str(exc):
+            raise RunFailed(f"{exc}; is the HMI in simulation mode (HRC_HMI_MODE=simulation) and the executor "
+                            f"running?") from None
+        raise
 
 
 @dataclass
@@ -105,8 +92,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
                  method: str = "paper", plan_timeout: float = 300.0) -> Campaign:
     rng = random.Random(seed)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
-    events: queue.Queue = queue.Queue()
-    bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
+    dispatcher = DispatcherClient(bus, watch=True)
     recipes = [f"learn-{stamp}-s{seed}-{k:03d}" for k in range(plans)]
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
@@ -116,15 +102,12 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
         for recipe in recipes:
-            reply = bus.request(bus.key("dispatcher", "plan"), random_plan(rng, recipe), timeout=30)
-            if not reply.get("accepted"):
-                raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
-            wait_for_end(bus, events, recipe, plan_timeout)
+            run_plan(dispatcher, random_plan(rng, recipe), plan_timeout)
             stored = store.result_count() - stored_before  # a finished run's results are all stored
             progress.update(bar, advance=1, stored=f"results stored: {stored}")
     wall = time.monotonic() - t0
     results = stored
-    reply = bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300)
+    reply = StatisticsClient(bus).recompute({"method": method})
     return Campaign(recipes, wall, results, store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
                     store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0}), reply)
 
@@ -166,7 +149,7 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
               f"synergy_heatmap_{HUMAN}.png": {"kind": "synergy_heatmap", "agent": HUMAN, "concurrent_agent": ROBOT},
               "timeline_first_plan.png": {"kind": "timeline", "recipe": camp.recipes[0]}}
     for name, req in charts.items():
-        reply = bus.request(bus.key("statistics", "chart"), req, timeout=120)
+        reply = StatisticsClient(bus).chart(req)
         (out / name).write_bytes(base64.b64decode(reply["data"]))
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
     lines = [f"# Learning run: {plans} random plans (seed {seed})", "",
@@ -226,11 +209,10 @@ class Comparison:
         return self.predicted("synergy") / self.predicted("baseline")
 
 
-def executed_makespan(bus: Bus, recipe: str) -> float:
-    run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
+def executed_makespan(run: dict[str, Any]) -> float:
     makespan, finished = plan_runs.executed_makespan(run)
     if not finished:
-        raise RuntimeError(f"plan run {recipe} finished but the dispatcher reports no finished task")
+        raise RuntimeError(f"plan run {run['recipe']} finished but the dispatcher reports no finished task")
     return makespan
 
 
@@ -239,13 +221,12 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
     """Plan the goal in both modes with the planner service, then run the two plans alternately."""
     plans = {}
     for mode in COMPARE_MODES:
-        plans[mode] = bus.request(bus.key("planner", "solve"), {"goal": goal_text, "mode": mode, "time_limit": time_limit,
-                                                                "seed": seed, "replan": replan}, timeout=time_limit + 120)
+        plans[mode] = PlannerClient(bus).solve({"goal": goal_text, "mode": mode, "time_limit": time_limit,
+                                                "seed": seed, "replan": replan})
         p = plans[mode]["planner"]
         console.print(f"{mode} plan {plans[mode]['plan_id']}: predicted makespan {p['predicted_makespan']:.2f} s "
                       f"({p['status']}, {p['solve_time']:.1f} s)")
-    events: queue.Queue = queue.Queue()
-    bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
+    dispatcher = DispatcherClient(bus, watch=True)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     recipes: dict[str, list[str]] = {m: [] for m in COMPARE_MODES}
     executed: dict[str, list[float]] = {m: [] for m in COMPARE_MODES}
@@ -257,12 +238,9 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
         for k in range(runs):
             for mode in COMPARE_MODES:  # alternately, so slow drifts of the cell hit both alike
                 recipe = f"cmp-{stamp}-{mode}-{k:03d}"
-                reply = bus.request(bus.key("dispatcher", "plan"), {**plans[mode], "recipe": recipe}, timeout=30)
-                if not reply.get("accepted"):
-                    raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
-                wait_for_end(bus, events, recipe, plan_timeout)
+                run = run_plan(dispatcher, {**plans[mode], "recipe": recipe}, plan_timeout)
                 recipes[mode].append(recipe)
-                executed[mode].append(executed_makespan(bus, recipe))
+                executed[mode].append(executed_makespan(run))
                 progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
     return Comparison(plans, recipes, executed, time.monotonic() - t0)
 

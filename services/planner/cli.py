@@ -217,7 +217,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     from services.runtime.bus import Bus, BusError, RemoteError
     from services.runtime.plan_runs import executed_makespan
 
-    from .remote import follow_run, subscribe_events
+    from services.clients import DispatcherClient
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -229,9 +229,9 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
 
     try:
         with Bus(cfg, OPERATOR) as bus:
-            events = subscribe_events(bus)
+            dispatcher = DispatcherClient(bus, watch=True)
             try:
-                reply = bus.request(bus.key("dispatcher", "plan"), doc, timeout=30)
+                reply = dispatcher.submit(doc)
             except RemoteError as exc:
                 _fail(f"the dispatcher refused the plan: {exc.reason}")
             except BusError as exc:
@@ -240,11 +240,11 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(f"the dispatcher did not accept plan run {recipe}: {reply}")
             typer.echo(f"dispatched as plan run {recipe}", err=True)
             try:
-                end = follow_run(bus, events, recipe, run_timeout, on_event)
+                end = dispatcher.follow(recipe, run_timeout, on_event)
             except TimeoutError as exc:
                 _fail(str(exc))
             try:
-                run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
+                run = dispatcher.status(recipe)
             except BusError as exc:
                 _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
     except zenoh.ZError as exc:

@@ -23,7 +23,8 @@ import uuid
 from collections import OrderedDict
 from typing import Any
 
-from services.runtime import clock, schemas
+from services.clients import DispatcherClient
+from services.runtime import clock, contract, schemas
 from services.runtime import store as st
 from services.runtime.bus import Bus, BusError, RemoteError, RequestError
 
@@ -47,6 +48,7 @@ def new_plan_id() -> str:
 class PlannerService:
     def __init__(self, cfg, bus: Bus, store: st.Store):
         self.cfg, self.bus, self.store = cfg, bus, store
+        self.dispatcher = DispatcherClient(bus)
         self._lock = threading.Lock()
         self.tracked: dict[str, RunTracker] = {}
         self._ignored: OrderedDict[str, None] = OrderedDict()  # runs not ours to re-plan (bounded memory)
@@ -56,9 +58,9 @@ class PlannerService:
 
     def start(self) -> None:
         b = self.bus
-        b.serve(b.key("planner", "solve"), "planner_solve_request", lambda k, r: self.solve(r))
+        b.serve(contract.PLANNER_SOLVE, lambda k, r: self.solve(r))
         if self.cfg.planner_replan:
-            b.subscribe(b.key("plan", "*", "event"), "plan_event", lambda k, ev: self.on_event(ev))
+            b.subscribe(contract.PLAN_EVENT, lambda k, ev: self.on_event(ev))
             self._worker.start()
 
     def stop(self) -> None:
@@ -108,8 +110,7 @@ class PlannerService:
 
     # -- following runs ----------------------------------------------------------------------------
     def _status(self, recipe: str) -> dict[str, Any]:
-        return self.bus.request(self.bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"},
-                                timeout=10.0)
+        return self.dispatcher.status(recipe)
 
     def _ignore(self, recipe: str) -> None:
         self._ignored[recipe] = None
@@ -246,8 +247,7 @@ class PlannerService:
                                     "solve_time": round(result.solve_time, 4),
                                     "corrections": {f"{a}/{n}": round(f, 4) for (a, n), f in sorted(factors.items())}}}
             try:
-                self.bus.request(self.bus.key("dispatcher", "command"),
-                                 {"recipe": recipe, "command": "replace", "tasks": tasks, "planner": report}, timeout=10.0)
+                self.dispatcher.replace(recipe, tasks, report)
             except RemoteError as exc:
                 if exc.code == "invalid" and ("not pending" in exc.reason or "missing" in exc.reason):
                     continue  # a task started between our status read and the replace

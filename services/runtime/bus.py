@@ -1,4 +1,5 @@
-"""Zenoh bus: one session per service, JSON messages validated against schemas/.
+"""Zenoh bus: one session per service, JSON messages through the doors of the contract
+(services/runtime/contract.py), validated against schemas/ both ways.
 
 Zenoh callbacks only enqueue (never block, never call Zenoh from inside them); one worker
 thread per subscription or queryable parses, validates and runs the handler, so a slow or
@@ -15,8 +16,9 @@ from typing import Any, Callable
 
 import zenoh
 
-from . import access, schemas
+from . import access, contract, schemas
 from .config import RuntimeConfig
+from .contract import Door
 
 log = logging.getLogger("bus")
 
@@ -81,17 +83,19 @@ def _encode(message: Any) -> bytes:
 class Bus:
     """A service's Zenoh session. Use as a context manager so the session is always closed."""
 
-    def __init__(self, cfg: RuntimeConfig, service: str, wait: float = 0.0, stop: threading.Event | None = None):
+    def __init__(self, cfg: RuntimeConfig, service: str, wait: float = 0.0, stop: threading.Event | None = None,
+                 session: Any = None):
         """The session authenticates as HRC_ZENOH_USER, else as `service` (its identity on the
         bus, services.runtime.access). wait: seconds to keep trying while no router answers (a
         service starting beside its router); 0 fails at once with zenoh.ZError, as does `stop`
-        being set meanwhile (a service told to stop while it waits)."""
+        being set meanwhile (a service told to stop while it waits). `session`: an open session
+        to use instead of Zenoh's (the in-process transport of the fast tests)."""
         self.cfg = cfg
         self.service = service
         self.identity = cfg.zenoh_user or service
-        self.prefix = f"hrc/{cfg.cell}"
+        self._session = session
         deadline = time.monotonic() + wait
-        while True:
+        while session is None:
             try:
                 self._session = zenoh.open(zenoh_config(cfg, self.identity))
                 break
@@ -128,31 +132,30 @@ class Bus:
             t.join(timeout=2)
         self._session.close()
 
-    def key(self, *parts: str) -> str:
-        return "/".join((self.prefix, *parts))
+    # -- publish / subscribe (through the doors of services/runtime/contract.py) ----------
+    def publish(self, door: Door, message: Any, **fields: str) -> None:
+        if door.schema:
+            schemas.validate(door.schema, message)
+        self._session.put(door.key(self.cfg.cell, **fields), _encode(message))
 
-    # -- publish / subscribe -------------------------------------------------
-    def publish(self, key: str, message: Any, schema: str | None = None) -> None:
-        if schema:
-            schemas.validate(schema, message)
-        self._session.put(key, _encode(message))
-
-    def subscribe(self, key_expr: str, schema: str, handler: Callable[[str, Any], None],
-                  deliver: Callable[[Callable[[Any], None], Any], None] | None = None) -> None:
-        """Call handler(key, message) for each valid message; reject others with a logged
-        reason and an error message on hrc/<cell>/errors/<service>. The subscription's own
-        worker thread does this, or, with `deliver`, the caller's: deliver(work, item) must
-        only enqueue work(item) for a thread of its own (a service with one engine thread
-        saves a thread hand-off per message)."""
+    def subscribe(self, door: Door, handler: Callable[[str, Any], None],
+                  deliver: Callable[[Callable[[Any], None], Any], None] | None = None,
+                  cell: str | None = None, **fields: str) -> None:
+        """Call handler(key, message) for each valid message on door (a field not given, or
+        cell="*", matches any); reject others with a logged reason and an error message on
+        hrc/<cell>/errors/<service>. The subscription's own worker thread does this, or, with
+        `deliver`, the caller's: deliver(work, item) must only enqueue work(item) for a thread of
+        its own (a service with one engine thread saves a thread hand-off per message)."""
         def work(item: tuple[str, bytes]) -> None:
             key, payload = item
             try:
-                message = schemas.parse(schema, payload, MAX_PAYLOAD)
+                message = schemas.parse(door.schema, payload, MAX_PAYLOAD)
             except schemas.SchemaError as exc:
                 self.reject(key, exc.reason)
                 return
             handler(key, message)
 
+        key_expr = door.key(cell or self.cfg.cell, **fields)
         if deliver is not None:
             self._entities.append(self._session.declare_subscriber(
                 key_expr, lambda s: deliver(work, (str(s.key_expr), s.payload.to_bytes()))))
@@ -165,15 +168,17 @@ class Bus:
     def reject(self, key: str, reason: str) -> None:
         log.warning("rejected message", extra={"key": key, "reason": reason})
         try:
-            self._session.put(self.key("errors", self.service), _encode(error_doc("invalid", reason, key)))
+            self._session.put(contract.ERRORS.key(self.cfg.cell, service=self.service),
+                              _encode(error_doc("invalid", reason, key)))
         except zenoh.ZError:
             pass  # session closing; the rejection is logged
 
     # -- queries -------------------------------------------------------------
-    def serve(self, key_expr: str, schema: str, handler: Callable[[str, Any], Any]) -> None:
+    def serve(self, door: Door, handler: Callable[[str, Any], Any], **fields: str) -> None:
         """Answer queries: handler(key, request) returns the reply document; RequestError
         or an invalid request gives an error reply; the queryable keeps serving."""
         q: queue.Queue = queue.Queue()
+        key_expr = door.key(self.cfg.cell, **fields)
         qable = self._session.declare_queryable(key_expr, q.put)
         self._entities.append(qable)
 
@@ -181,7 +186,7 @@ class Bus:
             key = str(query.key_expr)
             try:
                 raw = query.payload.to_bytes() if query.payload is not None else b"{}"
-                request = schemas.parse(schema, raw, MAX_PAYLOAD)
+                request = schemas.parse(door.schema, raw, MAX_PAYLOAD)
                 reply = handler(key, request)
                 query.reply(query.key_expr, _encode(reply))
             except schemas.SchemaError as exc:
@@ -197,13 +202,20 @@ class Bus:
 
         self._worker(q, work, f"query:{key_expr}")
 
-    def request(self, key: str, message: Any, timeout: float = 5.0) -> Any:
-        """Send a query and return the first reply; RemoteError on an error reply,
-        NoReply when nobody answers within timeout."""
+    def request(self, door: Door, message: Any, timeout: float | None = None, **fields: str) -> Any:
+        """Send a query (validated) and return the first reply, validated against the door's
+        reply schema; RemoteError on an error reply, NoReply when nobody answers within
+        timeout (the door's unless given), BusError on a reply that breaks the contract."""
+        timeout = door.timeout if timeout is None else timeout
+        schemas.validate(door.schema, message)
+        key = door.key(self.cfg.cell, **fields)
         replies = self._session.get(key, payload=_encode(message), timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+                try:
+                    return schemas.parse(door.reply, reply.ok.payload.to_bytes(), MAX_PAYLOAD)
+                except schemas.SchemaError as exc:
+                    raise BusError(f"{key} answered outside its contract: {exc.reason}") from None
             raw = reply.err.payload.to_bytes()
             try:
                 err = json.loads(raw)["error"]
@@ -216,11 +228,12 @@ class Bus:
 
     # -- liveliness ----------------------------------------------------------
     def declare_alive(self) -> None:
-        self._entities.append(self._session.liveliness().declare_token(self.key("alive", self.service)))
+        self._entities.append(self._session.liveliness().declare_token(
+            contract.ALIVE.key(self.cfg.cell, service=self.service)))
 
     def alive_services(self, timeout: float = 1.0) -> set[str]:
         found = set()
-        for reply in self._session.liveliness().get(self.key("alive", "*"), timeout=timeout):
+        for reply in self._session.liveliness().get(contract.ALIVE.key(self.cfg.cell), timeout=timeout):
             if reply.ok is not None:
                 found.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
         return found

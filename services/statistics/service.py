@@ -19,7 +19,7 @@ import threading
 import time
 from typing import Any
 
-from services.runtime import clock
+from services.runtime import clock, contract
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
 
@@ -51,9 +51,9 @@ class StatisticsService:
 
     def start(self) -> None:
         b = self.bus
-        b.subscribe(b.key("results", "stored"), "result_stored", lambda k, m: self.on_result(m["result"]))
-        b.serve(b.key("statistics", "recompute"), "statistics_request", lambda k, r: self.recompute(r))
-        b.serve(b.key("statistics", "chart"), "statistics_chart_request", lambda k, r: self.chart(r))
+        b.subscribe(contract.RESULTS_STORED, lambda k, m: self.on_result(m["result"]))
+        b.serve(contract.STATISTICS_RECOMPUTE, lambda k, r: self.recompute(r))
+        b.serve(contract.STATISTICS_CHART, lambda k, r: self.chart(r))
         threading.Thread(target=self._rebuild_when_store_up, name="rebuild", daemon=True).start()
         self._writer.start()
 
@@ -139,8 +139,7 @@ class StatisticsService:
         except st.StoreUnavailable:
             self._written.clear()  # unknown what reached the store: compare with it in full next time
             raise
-        self.bus.publish(self.bus.key("statistics", "updated"), {"method": self.method, "results": n, "t": clock.now()},
-                         "statistics_updated")
+        self.bus.publish(contract.STATISTICS_UPDATED, {"method": self.method, "results": n, "t": clock.now()})
         return {"method": self.method, "outliers": self.outliers, "results": n, "durations": len(durations),
                 "synergies": len(synergies), "elapsed": round(time.perf_counter() - t0, 4)}
 

@@ -18,6 +18,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.bus import Bus
 
@@ -60,8 +61,8 @@ class TaskManager:
         for doc in self.results.unstored():
             self._remember(doc["idempotency_key"], self._feedback_of(doc))
         b = self.bus
-        b.subscribe(b.key("task", "*", "request"), "task_request", lambda k, m: self.on_request(m))
-        b.subscribe(b.key("executor", "*", "result"), "executor_result", lambda k, m: self.on_result(k, m))
+        b.subscribe(contract.TASK_REQUEST, lambda k, m: self.on_request(m))
+        b.subscribe(contract.EXECUTOR_RESULT, lambda k, m: self.on_result(k, m))
         self._writer.start()
         self._refresher.start()
         self._journaler.start()
@@ -178,7 +179,7 @@ class TaskManager:
             return None  # the journal's copy, if any, is already in self.done
 
     def _send_goal(self, entry: dict[str, Any]) -> None:
-        self.bus.publish(self.bus.key("executor", entry["goal"]["agent"], "goal"), entry["goal"])
+        self.bus.publish(contract.EXECUTOR_GOAL, entry["goal"], agent=entry["goal"]["agent"])
 
     # -- results -------------------------------------------------------------------------
     def on_result(self, key: str, res: dict[str, Any]) -> None:
@@ -246,7 +247,7 @@ class TaskManager:
             self.results.mark_stored([d["idempotency_key"] for d in batch])
 
     def _announce(self, doc: dict[str, Any]) -> None:
-        self.bus.publish(self.bus.key("results", "stored"), {"result": doc})
+        self.bus.publish(contract.RESULTS_STORED, {"result": doc})
 
     # -- feedback ----------------------------------------------------------------------------
     @staticmethod
@@ -265,4 +266,4 @@ class TaskManager:
         return fb
 
     def _publish_feedback(self, fb: dict[str, Any]) -> None:
-        self.bus.publish(self.bus.key("task", fb["agent"], "feedback"), fb)
+        self.bus.publish(contract.TASK_FEEDBACK, fb, agent=fb["agent"])

@@ -17,7 +17,8 @@ import time
 import pytest
 
 from harness import free_port, wait_until
-from services.hrc.experiment import random_plan, wait_for_end
+from services.clients import DispatcherClient
+from services.hrc.experiment import random_plan
 from services.hrc.stack import alive_names
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
@@ -86,24 +87,19 @@ def test_each_component_killed_mid_plan(stack, logdir, keep_logs_on_failure):
     rng = random.Random(11)
     rows = []
     with Bus(cfg, "operator") as bus, Store(cfg) as store:
-        import queue
-        events: queue.Queue = queue.Queue()
-        bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
+        dispatcher = DispatcherClient(bus, watch=True)
         for victim in VICTIMS:
             recipe = f"fault-{victim}"
             plan = random_plan(rng, recipe)
             plan["policy"] = {"on_failure": "abort"}
-            retrying(lambda: bus.request(bus.key("dispatcher", "plan"), plan, timeout=10))
+            retrying(lambda: dispatcher.submit(plan, timeout=10))
             wait_until(lambda: store.count("task_results", {"recipe": recipe}) >= 4, 60, 0.05, what=f"{recipe} under way")
             old = pid_of(state_file, victim)
             os.kill(old, signal.SIGKILL)
             t_kill = time.monotonic()
             wait_until(lambda: pid_of(state_file, victim) != old, 10, 0.05, what=f"{victim} restarted")
-            try:
-                wait_for_end(bus, events, recipe, 120)
-                outcome, reason = "finished", ""
-            except RuntimeError as exc:
-                outcome, reason = "aborted", str(exc)
+            end = dispatcher.follow(recipe, 120)
+            outcome, reason = ("finished", "") if end["status"] == "finished" else ("aborted", end["reason"])
             recovery = time.monotonic() - t_kill
             results = retrying(lambda: store.find("task_results", {"recipe": recipe}))
             keys = [(r["task_id"], r["attempt"]) for r in results]
@@ -113,7 +109,7 @@ def test_each_component_killed_mid_plan(stack, logdir, keep_logs_on_failure):
             stored_ok = {r["task_id"] for r in results if r["outcome"] == 1}
             lost = len(done_ids - stored_ok) + (24 - len(stored_ok) if outcome == "finished" else 0)
             rows.append((victim, outcome, round(recovery, 1), lost, duplicated, reason or run.get("reason", "")))
-            events.queue.clear()
+            dispatcher.events.queue.clear()
         # the statistics converge to what a fault-free fit of the same results gives
         offline = fit(retrying(lambda: store.find("task_results")), "paper")
         key = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")

@@ -13,7 +13,7 @@ import pytest
 from harness import REPO, free_port, wait_port
 from support.fuzzing import GARBAGE, WEIRD, mutate
 from support.pipeline import HMI, EventLog, import_properties, submit, wait_alive
-from services.runtime import schemas
+from services.runtime import contract, schemas
 from services.runtime.access import OPERATOR, PUBLISH, QUERY
 from services.runtime.bus import MAX_PAYLOAD
 from support.identities import Sessions
@@ -22,20 +22,16 @@ ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
 PER_KEY = 40
 EXAMPLES = {p.name.split(".")[0]: json.loads(p.read_text()) for p in sorted((REPO / "tests" / "examples").glob("*.json"))}
 
-# key suffix -> (schema of a valid message, query?)
-KEYS = {
-    f"task/{ROBOT}/request": ("task_request", False), f"task/{HUMAN}/feedback": ("task_feedback", False),
-    f"executor/{ROBOT}/goal": ("executor_goal", False), f"executor/{ROBOT}/cancel": ("executor_cancel", False),
-    f"executor/{ROBOT}/result": ("executor_result", False), f"executor/{HUMAN}/goal": ("executor_goal", False),
-    f"executor/{HUMAN}/cancel": ("executor_cancel", False), f"sim/{HUMAN}/goal": ("executor_goal", False),
-    f"sim/{HUMAN}/result": ("executor_result", False), f"agent/{ROBOT}/idle": ("agent_idle", False),
-    "results/stored": ("result_stored", False), f"hmi/{HUMAN}/event": ("hmi_event", False),
-    "plan/fuzz-run/event": ("plan_event", False),
-    "dispatcher/plan": ("plan", True), "dispatcher/command": ("plan_command", True),
-    "statistics/recompute": ("statistics_request", True), "statistics/chart": ("statistics_chart_request", True),
-    "executor/render": ("cell_render_request", True),
-    "planner/solve": ("planner_solve_request", True),
-}
+# Every door a service subscribes to or answers, with the agents it is fuzzed for.
+C = contract
+TARGETS = [(C.TASK_REQUEST, {"agent": ROBOT}), (C.TASK_FEEDBACK, {"agent": HUMAN}),
+           (C.EXECUTOR_GOAL, {"agent": ROBOT}), (C.EXECUTOR_CANCEL, {"agent": ROBOT}),
+           (C.EXECUTOR_RESULT, {"agent": ROBOT}), (C.EXECUTOR_GOAL, {"agent": HUMAN}),
+           (C.EXECUTOR_CANCEL, {"agent": HUMAN}), (C.SIM_GOAL, {"agent": HUMAN}), (C.SIM_RESULT, {"agent": HUMAN}),
+           (C.AGENT_IDLE, {"agent": ROBOT}), (C.RESULTS_STORED, {}), (C.HMI_EVENT, {"agent": HUMAN}),
+           (C.PLAN_EVENT, {"recipe": "fuzz-run"}),
+           (C.DISPATCHER_PLAN, {}), (C.DISPATCHER_COMMAND, {}), (C.STATISTICS_RECOMPUTE, {}), (C.STATISTICS_CHART, {}),
+           (C.CELL_RENDER, {}), (C.PLANNER_SOLVE, {})]
 
 
 def payloads(rng: random.Random, schema: str, n: int):
@@ -82,8 +78,8 @@ def test_fuzz_every_key(cell, capsys):
     bus = sessions.as_(OPERATOR)
     rng = random.Random(1234)
     counts = {}
-    for suffix, (schema, query) in KEYS.items():
-        key = bus.key(*suffix.split("/"))
+    for door, fields in TARGETS:
+        key, schema, query = door.key(bus.cfg.cell, **fields), door.schema, door.kind == contract.QUERY
         sender = sessions.for_(QUERY if query else PUBLISH, key)._session
         sent = errors = 0
         for payload in payloads(rng, schema, PER_KEY):
@@ -98,7 +94,7 @@ def test_fuzz_every_key(cell, capsys):
                     assert err["code"] == "invalid" and err["reason"], err
             else:
                 sender.put(key, payload)
-        counts[suffix] = (sent, errors)
+        counts[key] = (sent, errors, query)
     # every service is still there and the cell still works
     wait_alive(bus, ["dispatcher", "task_manager", "executor", "statistics", "planner", HMI, "api"], 20)
     events = EventLog(bus)
@@ -112,5 +108,5 @@ def test_fuzz_every_key(cell, capsys):
     assert end["event"] == "finished" or (end["event"] == "aborted" and end.get("reason")), end
     with capsys.disabled():
         print("\nfuzz: key | payloads sent | error replies (queries)")
-        for suffix, (sent, errors) in counts.items():
-            print(f"  {suffix:32s} {sent:4d} {errors if KEYS[suffix][1] else '-':>4}")
+        for key, (sent, errors, query) in counts.items():
+            print(f"  {key:40s} {sent:4d} {errors if query else '-':>4}")

@@ -10,22 +10,25 @@ import time
 import pytest
 import zenoh
 
-from services.runtime.bus import Bus, NoReply, RemoteError, RequestError
-from services.runtime import schemas
+from services.runtime.bus import Bus, BusError, NoReply, RemoteError, RequestError
+from services.runtime import contract, schemas
 from harness import wait_until
 
-GOOD_CMD = {"recipe": "run-1", "command": "status"}
+PLAN = contract.DISPATCHER_PLAN
+GOOD_PLAN = {"recipe": "run-1", "tasks": [{"id": "t1", "name": "pick", "agent": "ur5"}]}
 
 
 def test_subscriber_rejects_bad_messages_and_keeps_serving(cfg):
     got: queue.Queue = queue.Queue()
     with Bus(cfg, "planner") as svc, Bus(cfg, "dispatcher") as peer, Bus(cfg, "operator") as watcher:
         errors: queue.Queue = queue.Queue()
-        watcher._session.declare_subscriber(peer.key("errors", "planner"), lambda s: errors.put(s.payload.to_bytes()))
-        svc.subscribe(svc.key("plan", "*", "event"), "plan_event", lambda key, msg: got.put((key, msg)))
+        watcher._session.declare_subscriber(contract.ERRORS.key(cfg.cell, service="planner"),
+                                            lambda s: errors.put(s.payload.to_bytes()))
+        svc.subscribe(contract.PLAN_EVENT, lambda key, msg: got.put((key, msg)))
         ok = {"recipe": "run-1", "event": "started", "t": 1.0}
-        key = peer.key("plan", "run-1", "event")
-        wait_until(lambda: (peer.publish(key, ok), not got.empty())[1], 5, what="subscription up")
+        key = contract.PLAN_EVENT.key(cfg.cell, recipe="run-1")
+        wait_until(lambda: (peer.publish(contract.PLAN_EVENT, ok, recipe="run-1"), not got.empty())[1], 5,
+                   what="subscription up")
         time.sleep(0.3)
         while not got.empty():  # the probe may have been delivered more than once
             got.get()
@@ -37,7 +40,7 @@ def test_subscriber_rejects_bad_messages_and_keeps_serving(cfg):
         assert all(r["code"] == "invalid" and r["reason"] and r["key"] == key for r in reasons)
         assert any("not valid JSON" in r["reason"] for r in reasons)
         assert any("exceeds" in r["reason"] for r in reasons)
-        peer.publish(key, {**ok, "event": "finished"})
+        peer.publish(contract.PLAN_EVENT, {**ok, "event": "finished"}, recipe="run-1")
         assert got.get(timeout=5)[1]["event"] == "finished"
         assert got.empty()
 
@@ -48,31 +51,37 @@ def test_queryable_answers_errors_and_keeps_serving(cfg):
             raise RuntimeError("handler bug")
         if req["recipe"] == "missing":
             raise RequestError("not_found", "no such plan run")
+        if req["recipe"] == "sloppy":
+            return {"recipe": "sloppy", "accepted": "yes"}
         return {"recipe": req["recipe"], "accepted": True}
 
     with Bus(cfg, "dispatcher") as svc, Bus(cfg, "operator") as peer:
-        svc.serve(svc.key("dispatcher", "command"), "plan_command", handler)
-        key = peer.key("dispatcher", "command")
-        wait_until(lambda: _answers(peer, key), 5, what="queryable up")
+        svc.serve(PLAN, handler)
+        key = PLAN.key(cfg.cell)
+        wait_until(lambda: _answers(peer), 5, what="queryable up")
         for payload, code in [(b"{oops", "invalid"), (b'{"recipe": "r"}', "invalid"),
-                              (json.dumps({"recipe": "r", "command": "explode"}).encode(), "invalid")]:
+                              (json.dumps({**GOOD_PLAN, "tasks": "many"}).encode(), "invalid")]:
             reply = next(iter(peer._session.get(key, payload=payload, timeout=5)))
             assert reply.err is not None
             err = json.loads(reply.err.payload.to_bytes())
             schemas.validate("error_reply", err)
             assert err["error"]["code"] == code
         with pytest.raises(RemoteError) as exc:
-            peer.request(key, {"recipe": "missing", "command": "status"})
+            peer.request(PLAN, {**GOOD_PLAN, "recipe": "missing"})
         assert exc.value.code == "not_found"
         with pytest.raises(RemoteError) as exc:
-            peer.request(key, {"recipe": "boom", "command": "status"})
+            peer.request(PLAN, {**GOOD_PLAN, "recipe": "boom"})
         assert exc.value.code == "internal" and "handler bug" in exc.value.reason
-        assert peer.request(key, GOOD_CMD) == {"recipe": "run-1", "accepted": True}
+        with pytest.raises(BusError, match="outside its contract"):  # replies are checked by the caller
+            peer.request(PLAN, {**GOOD_PLAN, "recipe": "sloppy"})
+        with pytest.raises(schemas.SchemaError):  # and requests before they are sent
+            peer.request(PLAN, {"recipe": "r"})
+        assert peer.request(PLAN, GOOD_PLAN) == {"recipe": "run-1", "accepted": True}
 
 
-def _answers(bus, key):
+def _answers(bus):
     try:
-        bus.request(key, GOOD_CMD, timeout=0.5)
+        bus.request(PLAN, GOOD_PLAN, timeout=0.5)
         return True
     except NoReply:
         return False
@@ -81,7 +90,7 @@ def _answers(bus, key):
 def test_request_without_server_is_noreply(cfg):
     with Bus(cfg, "operator") as peer:
         with pytest.raises(NoReply):
-            peer.request(peer.key("nobody", "here"), {}, timeout=0.3)
+            peer.request(contract.DISPATCHER_PLAN, GOOD_PLAN, timeout=0.3)
 
 
 def test_liveliness_token_follows_the_session(cfg):
@@ -95,4 +104,4 @@ def test_liveliness_token_follows_the_session(cfg):
 def test_outgoing_messages_are_checked_too(cfg):
     with Bus(cfg, "dispatcher") as svc:
         with pytest.raises(schemas.SchemaError):
-            svc.publish(svc.key("plan", "r", "event"), {"recipe": "r"}, "plan_event")
+            svc.publish(contract.PLAN_EVENT, {"recipe": "r"}, recipe="r")

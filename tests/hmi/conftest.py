@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import json
 import sys
 import threading
 import time
@@ -11,6 +12,7 @@ import httpx
 import pytest
 
 from harness import free_port, wait_port, wait_until
+from services.runtime import contract, schemas
 from services.runtime.access import OPERATOR, PUBLISH, SUBSCRIBE, hmi_identity
 from support.identities import Sessions
 
@@ -21,26 +23,31 @@ AGENT = "human_right_arm"
 class BusProbe:
     """Test-side sessions that record what arrives on the keys they listen to; each key is
     used as the identity the access table gives it (the task manager's goals, the simulated
-    human's results)."""
+    human's results). Keys come from the contract's doors (`key`); messages are sent as given,
+    checked against a schema only if one is named, so a test can send what breaks the contract."""
 
     def __init__(self, sessions: Sessions):
         self.sessions = sessions
         self.bus = sessions.as_(OPERATOR)  # watches liveliness
-        self.prefix = self.bus.prefix
+        self.cell = sessions.cfg.cell
         self._seen: dict[str, list] = collections.defaultdict(list)
         self._cond = threading.Condition()
 
-    def key(self, *parts: str) -> str:
-        return self.bus.key(*parts)
+    def key(self, door: contract.Door, **fields: str) -> str:
+        return door.key(self.cell, **fields)
 
-    def listen(self, key: str, schema: str, handler=None) -> None:
+    def listen(self, door: contract.Door, handler=None, **fields: str) -> str:
+        """Record what arrives on the door (and call handler(key, message)); returns its key."""
+        key = self.key(door, **fields)
+
         def record(k, msg):
             with self._cond:
                 self._seen[key].append(msg)
                 self._cond.notify_all()
             if handler:
                 handler(k, msg)
-        self.sessions.for_(SUBSCRIBE, key).subscribe(key, schema, record)
+        self.sessions.for_(SUBSCRIBE, key).subscribe(door, record, **fields)
+        return key
 
     def seen(self, key: str) -> list:
         with self._cond:
@@ -60,7 +67,9 @@ class BusProbe:
                 self._cond.wait(left)
 
     def publish(self, key: str, msg, schema: str | None = None) -> None:
-        self.sessions.for_(PUBLISH, key).publish(key, msg, schema)
+        if schema:
+            schemas.validate(schema, msg)
+        self.put_raw(key, json.dumps(msg).encode())
 
     def put_raw(self, key: str, payload: bytes) -> None:
         self.sessions.for_(PUBLISH, key)._session.put(key, payload)
@@ -103,7 +112,7 @@ class HmiProcess:
             return r.json()
 
     def goal_key(self, what: str = "goal", agent: str = AGENT) -> str:
-        return self.probe.key("executor", agent, what)
+        return self.probe.key(getattr(contract.EXECUTOR, what), agent=agent)
 
 
 @pytest.fixture

@@ -10,6 +10,8 @@ from playwright.sync_api import expect
 
 from harness import REPO
 from services.runtime import store as st
+from support.pipeline import HUMAN as AGENT
+from services.runtime import contract
 
 RECIPE = "run-hmi-1"
 
@@ -38,7 +40,7 @@ def test_pin_live_task_done_next_and_problem(hmi, probe, page, cfg, make_goal, l
     seed_store(cfg)
     h = hmi()
     result_key = h.goal_key("result")
-    probe.listen(result_key, "executor_result")
+    probe.listen(contract.EXECUTOR_RESULT, agent=AGENT)
 
     # -- a wrong PIN is refused, on the page and by the API
     page.goto(h.url)

@@ -9,6 +9,8 @@ import time
 import httpx
 
 from harness import REPO, wait_until
+from support.pipeline import HUMAN as AGENT
+from services.runtime import contract
 
 PIN = "482916"
 
@@ -16,10 +18,9 @@ PIN = "482916"
 def test_executor_protocol_on_the_bus(hmi, probe, make_goal):
     h = hmi()
     result_key, progress_key = h.goal_key("result"), h.goal_key("progress")
-    errors_key = probe.key("errors", h.identity)
-    probe.listen(result_key, "executor_result")
-    probe.listen(progress_key, "executor_progress")
-    probe.listen(errors_key, "error_reply")
+    probe.listen(contract.EXECUTOR_RESULT, agent=AGENT)
+    probe.listen(contract.EXECUTOR_PROGRESS, agent=AGENT)
+    errors_key = probe.listen(contract.ERRORS, service=h.identity)
     api = h.client(PIN)
 
     # -- malformed messages on the subscribed keys are rejected with a reason; the service keeps serving
@@ -31,7 +32,7 @@ def test_executor_protocol_on_the_bus(hmi, probe, make_goal):
         probe.wait(errors_key, count=n)
     reasons = [e["error"]["reason"] for e in probe.seen(errors_key)]
     assert any("not valid JSON" in r for r in reasons) and any("agent" in r for r in reasons), reasons
-    assert all(e["error"]["key"].startswith(probe.prefix) for e in probe.seen(errors_key))
+    assert all(e["error"]["key"].startswith(f"hrc/{probe.cell}/") for e in probe.seen(errors_key))
 
     # -- a goal for another agent is ignored: the next one for us becomes current, not queued
     probe.publish(h.goal_key(), make_goal("foreign", agent="ur5_on_guide"), "executor_goal")

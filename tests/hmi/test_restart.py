@@ -2,9 +2,12 @@
 reconnects by itself) and still re-answers finished goal_ids with the same result."""
 from __future__ import annotations
 
+import json
 import time
 
 from playwright.sync_api import expect
+from support.pipeline import HUMAN as AGENT
+from services.runtime import contract
 
 PIN = "482916"
 
@@ -12,7 +15,7 @@ PIN = "482916"
 def test_kill9_keeps_current_goal_queue_and_finished_results(hmi, probe, page, make_goal):
     h = hmi()
     result_key = h.goal_key("result")
-    probe.listen(result_key, "executor_result")
+    probe.listen(contract.EXECUTOR_RESULT, agent=AGENT)
     api = h.client(PIN)
 
     page.goto(h.url)
@@ -58,17 +61,32 @@ def test_kill9_keeps_current_goal_queue_and_finished_results(hmi, probe, page, m
 
 
 def test_state_file_is_replaced_atomically_and_a_corrupt_one_is_set_aside(tmp_path):
-    from services.hmi.durable import Active, State, StateFile
+    from services.hmi.durable import State, StateFile
+    from services.runtime.executor import Job
 
     f = StateFile(tmp_path / "hmi" / "c-a.json")
-    assert f.load().current is None  # no file yet: empty state
-    s = State(current=Active(goal={"goal_id": "g", "name": "n", "agent": "a", "type": "t"}, t_start=12.5))
-    s.remember("old", {"goal_id": "old", "outcome": 1, "t_start": 1.0, "t_end": 2.0})
+    assert f.load().current == {}  # no file yet: empty state
+    s = State(current={"a": Job("a", {"goal_id": "g", "name": "n", "agent": "a", "type": "t"}, 12.5)})
+    s.remember({"goal_id": "old", "outcome": 1, "t_start": 1.0, "t_end": 2.0})
     f.save(s)
     back = f.load()
-    assert back.current.goal["goal_id"] == "g" and back.current.t_start == 12.5
+    assert back.current["a"].goal["goal_id"] == "g" and back.current["a"].t_start == 12.5
     assert back.finished["old"]["t_end"] == 2.0
     assert sorted(p.name for p in f.path.parent.iterdir()) == ["c-a.json"]  # no temp file left behind
-    f.path.write_text('{"format": 1, "current": {"goal": 5}')
-    assert f.load().current is None
+    f.path.write_text('{"format": 2, "current": {"a": {"goal": 5}}')
+    assert f.load().current == {}
     assert (f.path.parent / "c-a.corrupt").exists() and not f.path.exists()
+
+
+def test_a_state_file_of_the_earlier_format_is_read(tmp_path):
+    from services.hmi.durable import StateFile
+
+    f = StateFile(tmp_path / "c-a.json")
+    goal = {"goal_id": "g", "name": "n", "agent": "a", "type": "t"}
+    f.path.write_text(json.dumps({"format": 1, "current": {"goal": goal, "t_start": 3.0, "progress": 0.5},
+                                  "queue": [{"goal": {**goal, "goal_id": "q"}, "t_start": 4.0}],
+                                  "finished": [["old", {"goal_id": "old", "outcome": 1, "t_start": 1, "t_end": 2}]],
+                                  "last": {"goal_id": "old"}}))
+    back = f.load()
+    assert back.current["a"].goal_id == "g" and back.current["a"].data["progress"] == 0.5
+    assert [j.goal_id for j in back.waiting["a"]] == ["q"] and "old" in back.finished and back.last == {"goal_id": "old"}

@@ -8,6 +8,8 @@ import time
 from playwright.sync_api import expect
 
 from harness import wait_until
+from support.pipeline import HUMAN as AGENT
+from services.runtime import contract
 
 SIM_EPOCH = 1_600_000_000.0  # the fake simulator's clock: far from the wall clock, so relaying is visible
 
@@ -18,14 +20,15 @@ class FakeSimHuman:
 
     def __init__(self, probe, agent: str):
         self.probe = probe
-        self.key = lambda what: probe.key("sim", agent, what)
+        self.agent = agent
+        self.key = lambda what: probe.key(getattr(contract.SIMULATED_HUMAN, what), agent=agent)
         self.started: dict[str, float] = {}
         self.sim_time = 0.0
         self.lock = threading.Lock()
 
     def attach(self) -> None:
-        self.probe.listen(self.key("goal"), "executor_goal", self.on_goal)
-        self.probe.listen(self.key("cancel"), "executor_cancel", self.on_cancel)
+        self.probe.listen(contract.SIM_GOAL, self.on_goal, agent=self.agent)
+        self.probe.listen(contract.SIM_CANCEL, self.on_cancel, agent=self.agent)
 
     def on_goal(self, key, goal) -> None:
         gid = goal["goal_id"]
@@ -59,22 +62,21 @@ class FakeSimHuman:
 def test_simulated_human_answers_through_the_hmi(hmi, probe, page, make_goal):
     h = hmi(HRC_HMI_MODE="simulation", HRC_HMI_PIN="", HRC_HMI_SIM_RESEND_S="0.3")
     result_key, progress_key = h.goal_key("result"), h.goal_key("progress")
-    probe.listen(result_key, "executor_result")
-    probe.listen(progress_key, "executor_progress")
+    probe.listen(contract.EXECUTOR_RESULT, agent=AGENT)
+    probe.listen(contract.EXECUTOR_PROGRESS, agent=AGENT)
 
     # a goal sent before the simulated human is there: the HMI re-sends it until it answers
     probe.publish(h.goal_key(), make_goal("s-0", duration_planned=3.0), "executor_goal")
     probe.publish(h.goal_key(), make_goal("s-1", "pick_blue_box"), "executor_goal")  # queued behind s-0
     wait_until(lambda: (h.state(None)["current"] or {}).get("goal_id") == "s-0", 5, what="s-0 current")
     # malformed answers on the sim keys are rejected; the HMI keeps serving
-    errors_key = probe.key("errors", h.identity)
-    probe.listen(errors_key, "error_reply")
-    probe.publish(probe.key("sim", "human_right_arm", "result"), {"goal_id": "s-0", "outcome": 3})
-    probe.publish(probe.key("sim", "human_right_arm", "progress"), {"goal_id": "s-0", "progress": 1.5})
+    errors_key = probe.listen(contract.ERRORS, service=h.identity)
+    probe.publish(probe.key(contract.SIM_RESULT, agent=AGENT), {"goal_id": "s-0", "outcome": 3})
+    probe.publish(probe.key(contract.SIM_PROGRESS, agent=AGENT), {"goal_id": "s-0", "progress": 1.5})
     probe.wait(errors_key, count=2)
     assert h.state(None)["current"]["goal_id"] == "s-0"
 
-    sim = FakeSimHuman(probe, "human_right_arm")
+    sim = FakeSimHuman(probe, AGENT)
     sim.attach()
 
     r0 = probe.wait(result_key, lambda m: m["goal_id"] == "s-0")
@@ -116,12 +118,12 @@ def test_simulated_human_answers_through_the_hmi(hmi, probe, page, make_goal):
 def test_cancel_without_an_answer_from_the_simulator_ends_the_goal(hmi, probe, make_goal):
     h = hmi(HRC_HMI_MODE="simulation", HRC_HMI_SIM_CANCEL_GRACE_S="0.5")  # PIN set: the API needs it
     result_key = h.goal_key("result")
-    probe.listen(result_key, "executor_result")
-    probe.listen(probe.key("sim", "human_right_arm", "cancel"), "executor_cancel")
+    probe.listen(contract.EXECUTOR_RESULT, agent=AGENT)
+    sim_cancel_key = probe.listen(contract.SIM_CANCEL, agent=AGENT)
     probe.publish(h.goal_key(), make_goal("lost"), "executor_goal")
     wait_until(lambda: (h.state()["current"] or {}).get("goal_id") == "lost", 5, what="goal current")
     probe.publish(h.goal_key("cancel"), {"goal_id": "lost", "reason": "timeout"}, "executor_cancel")
-    forwarded = probe.wait(probe.key("sim", "human_right_arm", "cancel"))
+    forwarded = probe.wait(sim_cancel_key)
     assert forwarded == {"goal_id": "lost", "reason": "timeout"}
     assert h.state()["current"]["cancelling"] is True
     r = probe.wait(result_key, lambda m: m["goal_id"] == "lost", timeout=5)

@@ -6,6 +6,7 @@ import pytest
 from harness import wait_until
 from support.pipeline import (HUMAN, ROBOT, SCRIPTED_ALIVE, EventLog, check_results, import_properties, mosaic_plan, start_pipeline,
                               submit, wait_alive)
+from services.clients import DispatcherClient
 from services.runtime import store as st
 from services.runtime.bus import Bus, RemoteError
 from services.runtime.store import Store
@@ -95,7 +96,7 @@ def test_timeout_and_cancel(pipeline, start):
     assert len(failed) == 1 and failed[0]["outcome"] == 0
     submit(bus, {**slow, "recipe": "r-cancel", "policy": {}})
     events.wait_for("r-cancel", kinds=("task_started",), timeout=10)
-    reply = bus.request(bus.key("dispatcher", "command"), {"recipe": "r-cancel", "command": "cancel"})
+    reply = DispatcherClient(bus).cancel("r-cancel")
     assert reply["status"] == "cancelled"
     assert events.wait_for("r-cancel")["event"] == "cancelled"
     wait_until(lambda: store.count("task_results", {"recipe": "r-cancel", "outcome": 0}) == 1, 10,
@@ -125,17 +126,17 @@ def test_replace_the_tasks_not_yet_started(pipeline, start):
         {"id": "w1", "name": "pick_white_box", "agent": HUMAN, "precedence": ["o1"]}]}
     submit(bus, plan)
     events.wait_for("r-replace", kinds=("task_started",), timeout=10)
-    cmd = bus.key("dispatcher", "command")
+    dispatcher = DispatcherClient(bus)
     with pytest.raises(RemoteError) as exc:  # o1 has started: it cannot be re-planned
-        bus.request(cmd, {"recipe": "r-replace", "command": "replace", "tasks": plan["tasks"]})
+        dispatcher.replace("r-replace", plan["tasks"])
     assert exc.value.code == "invalid" and "not pending: o1" in exc.value.reason
     with pytest.raises(RemoteError) as exc:  # the human cannot pick orange
-        bus.request(cmd, {"recipe": "r-replace", "command": "replace", "tasks": [
-            {"id": "b1", "name": "pick_blue_box", "agent": HUMAN}, {"id": "w1", "name": "pick_orange_box", "agent": HUMAN}]})
+        dispatcher.replace("r-replace", [
+            {"id": "b1", "name": "pick_blue_box", "agent": HUMAN}, {"id": "w1", "name": "pick_orange_box", "agent": HUMAN}])
     assert "cannot do" in exc.value.reason
     # the blue cube moves to the human, who does it first; the white one no longer waits for o1
-    reply = bus.request(cmd, {"recipe": "r-replace", "command": "replace", "tasks": [
-        {"id": "b1", "name": "pick_blue_box", "agent": HUMAN}, {"id": "w1", "name": "pick_white_box", "agent": HUMAN}]})
+    reply = dispatcher.replace("r-replace", [
+        {"id": "b1", "name": "pick_blue_box", "agent": HUMAN}, {"id": "w1", "name": "pick_white_box", "agent": HUMAN}])
     assert [t["id"] for t in reply["plan"]["tasks"]] == ["o1", "b1", "w1"]
     assert events.wait_for("r-replace")["event"] == "finished"
     docs = {d["task_id"]: d for d in store.find("task_results", {"recipe": "r-replace"})}

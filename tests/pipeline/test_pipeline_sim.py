@@ -10,6 +10,7 @@ import pytest
 
 from harness import free_port, wait_port
 from support.pipeline import HMI, EventLog, check_results, import_properties, mosaic_plan, submit, wait_alive
+from services.clients import CellClient
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -62,7 +63,7 @@ def test_mosaic_plan_in_the_simulated_cell_without_time_leaks(simcell):
 def test_the_cell_renders_on_demand(simcell):
     import base64
     bus, _, _ = simcell
-    reply = bus.request(bus.key("executor", "render"), {"width": 320, "height": 200}, timeout=30)
+    reply = CellClient(bus).render(320, 200)
     assert base64.b64decode(reply["data"]).startswith(b"\x89PNG")
 
 

@@ -12,6 +12,7 @@ import httpx
 import pytest
 
 from harness import REPO, SAFETY_AREAS, Proc, free_port, wait_port
+from services.clients import PlannerClient
 from services.runtime import extjson
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
@@ -52,8 +53,8 @@ class Stack:
     def __init__(self, env, bus, store, events, api, procs):
         self.env, self.bus, self.store, self.events, self.api, self.procs = env, bus, store, events, api, procs
 
-    def solve(self, request: dict, timeout: float = 30.0) -> dict:
-        return self.bus.request(self.bus.key("planner", "solve"), request, timeout=timeout)
+    def solve(self, request: dict) -> dict:
+        return PlannerClient(self.bus).solve(request)
 
 
 @pytest.fixture(scope="module")

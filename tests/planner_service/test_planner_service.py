@@ -8,7 +8,8 @@ import re
 import pytest
 
 from planner_service.planner_service_lib import HUMAN, MODEL, ROBOT, authors_synergies, cube_goal, goal_yaml, hrc
-from services.runtime import schemas
+from services.clients import DispatcherClient
+from services.runtime import contract, schemas
 from services.runtime import store as st
 from services.runtime.bus import RemoteError
 
@@ -60,9 +61,12 @@ def test_solve_query_reads_the_model_from_the_store(stack):
     ({"goal": 5}, "invalid", "goal"),
 ])
 def test_bad_goals_get_an_error_reply_with_the_reason(stack, request_, code, needle):
-    with pytest.raises(RemoteError) as exc:
+    # a request outside the schema is refused by the client before it is sent (the service's own
+    # answer to such bytes is the fuzz test's), the rest by the planner with its reason
+    with pytest.raises((RemoteError, schemas.SchemaError)) as exc:
         stack.solve(request_)
-    assert exc.value.code == code and needle in exc.value.reason, exc.value.reason
+    assert needle in exc.value.reason, exc.value.reason
+    assert not isinstance(exc.value, RemoteError) or exc.value.code == code
 
 
 def test_rest_plans_solve_get_and_dispatch(stack):
@@ -121,7 +125,7 @@ def test_a_robot_slower_than_planned_triggers_a_replan_that_shortens_the_run(sta
     fixed = {**plan, "recipe": plan["recipe"] + "-fixed", "planner": {**plan["planner"], "replan": False}}
     online = {**plan, "recipe": plan["recipe"] + "-online"}
     for p in (fixed, online):
-        assert stack.bus.request(stack.bus.key("dispatcher", "plan"), p, timeout=30)["accepted"]
+        assert DispatcherClient(stack.bus).submit(p)["accepted"]
     for p in (fixed, online):
         assert stack.events.wait_for(p["recipe"], timeout=60)["event"] == "finished"
     replans = [e for e in stack.events.events if e["recipe"] == online["recipe"] and e["event"] == "replanned"]
@@ -129,7 +133,7 @@ def test_a_robot_slower_than_planned_triggers_a_replan_that_shortens_the_run(sta
     assert not [e for e in stack.events.events if e["recipe"] == fixed["recipe"] and e["event"] == "replanned"]
     for p in (fixed, online):
         assert stack.store.count(st.TASK_RESULTS, {"recipe": p["recipe"], "outcome": 1}) == len(plan["tasks"])
-    run = stack.bus.request(stack.bus.key("dispatcher", "command"), {"recipe": online["recipe"], "command": "status"})
+    run = DispatcherClient(stack.bus).status(online["recipe"])
     report = run["plan"]["planner"]
     assert report["source"] == "replan" and report["replanned"]["moved"]
     assert report["replanned"]["corrections"][f"{ROBOT}/pick_blue_box"] == pytest.approx(3.0, rel=0.15)
@@ -155,7 +159,7 @@ def test_solve_survives_garbage_and_answers_every_query(stack):
     payloads = GARBAGE + [json.dumps(mutate(rng, rng.choice(examples))).encode() for _ in range(30)]
     errors = 0
     for payload in payloads:
-        replies = list(stack.bus._session.get(stack.bus.key("planner", "solve"), payload=payload, timeout=30))
+        replies = list(stack.bus._session.get(contract.PLANNER_SOLVE.key(stack.bus.cfg.cell), payload=payload, timeout=30))
         assert replies, f"no reply to {payload[:80]!r}"
         if replies[0].err is not None:
             errors += 1

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from harness import SAFETY_AREAS, wait_until
-from services.runtime import extjson
+from services.clients import StatisticsClient
+from services.runtime import contract, extjson, schemas
 from services.runtime.bus import Bus, RemoteError
 from services.runtime.store import Store
 
@@ -49,7 +50,7 @@ def test_rebuilt_at_start_equals_the_authors_durations_and_counters(stats):
 
 def test_recompute_bayes_matches_the_published_values(stats):
     bus, store = stats
-    reply = bus.request(bus.key("statistics", "recompute"), {"method": "bayes"}, timeout=120)
+    reply = StatisticsClient(bus).recompute({"method": "bayes"}, timeout=120)
     assert reply["method"] == "bayes" and reply["results"] == 1224 and reply["synergies"] == 32
     keys = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")
     syn = by_key(store.find("task_synergies"), *keys)
@@ -57,7 +58,7 @@ def test_recompute_bayes_matches_the_published_values(stats):
     mae = np.mean([abs(syn[k]["synergy"] - pub[k]["dynamic_risk"]) for k in pub])
     assert mae <= 0.01, mae
     with pytest.raises(RemoteError) as exc:
-        bus.request(bus.key("statistics", "recompute"), {"method": "rate", "outliers": True})
+        StatisticsClient(bus).recompute({"method": "rate", "outliers": True})
     assert exc.value.code == "invalid"
 
 
@@ -70,7 +71,7 @@ def test_new_results_update_incrementally_once_each(stats, cfg):
     assert inserted
     with Bus(cfg, "task_manager") as bus:  # the one identity that announces stored results
         for _ in range(3):  # announced three times (e.g. a re-sent message): counted once
-            bus.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
+            bus.publish(contract.RESULTS_STORED, {"result": result})
     def updated():
         d = by_key(store.find("task_durations"), "agent", "name")[("human_right_arm", "pick_white_box")]
         return d if d["counter"] != before["counter"] else None
@@ -86,10 +87,11 @@ def test_charts_and_bad_chart_requests(stats):
     for req, magic in [({"kind": "durations"}, b"\x89PNG"), ({"kind": "synergy_bars", "format": "svg"}, b"<?xml"),
                        ({"kind": "synergy_heatmap", "agent": "ur5_on_guide"}, b"\x89PNG"),
                        ({"kind": "timeline", "recipe": "SAFETY_AREA_NO_AWARE_rec_0_rep_0_2023_07_11_17:42:37_1"}, b"\x89PNG")]:
-        reply = bus.request(bus.key("statistics", "chart"), req, timeout=60)
+        reply = StatisticsClient(bus).chart(req, timeout=60)
         assert base64.b64decode(reply["data"]).startswith(magic), req
     for req, code in [({"kind": "timeline"}, "invalid"), ({"kind": "timeline", "recipe": "nope"}, "not_found"),
                       ({"kind": "synergy_heatmap", "agent": "nobody"}, "not_found"), ({"kind": "pie"}, "invalid")]:
-        with pytest.raises(RemoteError) as exc:
-            bus.request(bus.key("statistics", "chart"), req, timeout=30)
-        assert exc.value.code == code, req
+        # a request outside the schema is refused by the client before it is sent
+        with pytest.raises((RemoteError, schemas.SchemaError)) as exc:
+            StatisticsClient(bus).chart(req, timeout=30)
+        assert exc.value.code == code if isinstance(exc.value, RemoteError) else code == "invalid", req

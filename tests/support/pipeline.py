@@ -9,6 +9,8 @@ import sys
 import yaml
 
 from harness import REPO, SAFETY_AREAS, wait_until
+from services.clients import DispatcherClient
+from services.runtime import contract
 from services.runtime.access import hmi_identity
 from services.runtime.bus import Bus
 
@@ -54,7 +56,7 @@ def wait_alive(bus: Bus, names, timeout: float = 20.0) -> None:
 
 
 def submit(bus: Bus, plan: dict, timeout: float = 30.0) -> dict:
-    return bus.request(bus.key("dispatcher", "plan"), plan, timeout=timeout)
+    return DispatcherClient(bus).submit(plan, timeout)
 
 
 class EventLog:
@@ -63,7 +65,7 @@ class EventLog:
     def __init__(self, bus: Bus):
         self.q: queue.Queue = queue.Queue()
         self.events: list[dict] = []
-        bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: self.q.put(m))
+        bus.subscribe(contract.PLAN_EVENT, lambda k, m: self.q.put(m))
 
     def wait_for(self, recipe: str, kinds=("finished", "aborted", "cancelled"), timeout: float = 60.0) -> dict:
         def found():

@@ -18,13 +18,15 @@ import os
 import sys
 import threading
 from contextlib import ExitStack
+from typing import Iterable
 
 import zenoh
 
-from services.runtime import clock
+from services.runtime import contract
 from services.runtime.access import hmi_identity
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
+from services.runtime.executor import Executor, Job
 from services.runtime.log import setup_logging
 from services.runtime.service import load_config, stop_event
 
@@ -38,59 +40,39 @@ def identities(cfg: RuntimeConfig, agents: list[str], prefix: str) -> dict[str, 
     return out
 
 
-def setup(bus, agents: list[str], prefix: str) -> None:
-    durations = json.loads(os.environ.get("SCRIPTED_DURATIONS", "{}"))
-    default = float(os.environ.get("SCRIPTED_DEFAULT", "0.05"))
-    scale = float(os.environ.get("SCRIPTED_SCALE", "1"))
-    fail = set(json.loads(os.environ.get("SCRIPTED_FAIL", "[]")))
-    lock = threading.Lock()
-    running: dict[str, tuple[threading.Timer, float]] = {}
-    finished: dict[str, dict] = {}
+class ScriptedExecutor(Executor):
+    """Each goal takes its configured duration (a timer), then succeeds or fails as scripted."""
 
-    def finish(agent: str, goal: dict, t_start: float, outcome: int = 1, reason: str = "") -> None:
-        res = {"goal_id": goal["goal_id"], "outcome": outcome, "t_start": t_start, "t_end": clock.now(),
-               "planning_time": 0.0, "path_length": 1.0}
-        if goal["goal_id"] in fail or goal["name"] in fail:
-            res.update(outcome=0, reason="scripted failure")
-        if reason:
-            res["reason"] = reason
-        with lock:
-            if goal["goal_id"] in finished or goal["goal_id"] not in running:
-                return
-            running.pop(goal["goal_id"])
-            finished[goal["goal_id"]] = res
-        bus.publish(bus.key(prefix, agent, "result"), res, "executor_result")
+    def __init__(self, agents: list[str], prefix: str = "executor", durations: dict[str, float] | None = None,
+                 default: float = 0.05, scale: float = 1.0, fail: Iterable[str] = ()):
+        super().__init__(agents, contract.SIMULATED_HUMAN if prefix == "sim" else contract.EXECUTOR)
+        self.durations = durations or {}
+        self.default, self.scale, self.fail = default, scale, set(fail)
 
-    def on_goal(agent: str, goal: dict) -> None:
-        gid = goal["goal_id"]
-        with lock:
-            if gid in finished:
-                bus.publish(bus.key(prefix, agent, "result"), finished[gid], "executor_result")
-                return
-            if gid in running:
-                return
-            seconds = float(durations.get(goal["name"], default)) * scale
-            t_start = clock.now()
-            # A zero-duration goal ends at once on this thread: no timer thread per goal.
-            timer = threading.Timer(seconds, finish, (agent, goal, t_start)) if seconds > 0 else None
-            running[gid] = (timer, t_start)
-        if timer is None:
-            finish(agent, goal, t_start)
-        else:
-            timer.start()
+    @classmethod
+    def from_env(cls, agents: list[str], prefix: str) -> "ScriptedExecutor":
+        return cls(agents, prefix, json.loads(os.environ.get("SCRIPTED_DURATIONS", "{}")),
+                   float(os.environ.get("SCRIPTED_DEFAULT", "0.05")), float(os.environ.get("SCRIPTED_SCALE", "1")),
+                   json.loads(os.environ.get("SCRIPTED_FAIL", "[]")))
 
-    def on_cancel(agent: str, msg: dict) -> None:
-        with lock:
-            entry = running.get(msg["goal_id"])
-        if entry is not None:
-            timer, t_start = entry
-            if timer is not None:
-                timer.cancel()
-            finish(agent, {"goal_id": msg["goal_id"], "name": ""}, t_start, 0, msg.get("reason", "cancelled"))
+    def begin(self, job: Job) -> None:
+        seconds = float(self.durations.get(job.goal["name"], self.default)) * self.scale
+        if seconds <= 0:  # a zero-duration goal ends at once on this thread: no timer thread per goal
+            self.done(job)
+            return
+        job.data["timer"] = timer = threading.Timer(seconds, self.done, (job,))
+        timer.start()
 
-    for agent in agents:
-        bus.subscribe(bus.key(prefix, agent, "goal"), "executor_goal", lambda k, m, a=agent: on_goal(a, m))
-        bus.subscribe(bus.key(prefix, agent, "cancel"), "executor_cancel", lambda k, m, a=agent: on_cancel(a, m))
+    def done(self, job: Job) -> None:
+        failed = job.goal_id in self.fail or job.goal["name"] in self.fail
+        self.finish(job, 0 if failed else 1, reason="scripted failure" if failed else None,
+                    planning_time=0.0, path_length=1.0)
+
+    def cancel(self, job: Job, reason: str) -> bool:
+        timer = job.data.get("timer")
+        if timer is not None:
+            timer.cancel()
+        return False  # ended now, outcome 0
 
 
 def main() -> None:
@@ -106,7 +88,7 @@ def main() -> None:
                     bus = sessions.enter_context(Bus(cfg.for_cell(cell), identity, wait=30.0, stop=stop))
                 except zenoh.ZError as exc:
                     sys.exit(f"scripted executor: {exc}")
-                setup(bus, served, prefix)
+                ScriptedExecutor.from_env(served, prefix).attach(bus)
                 bus.declare_alive()
         stop.wait()
 
