@@ -2,18 +2,7 @@
 
 Entry point: `Cell` (see sim/cell.py); geometry and behaviour in sim/cell.yaml."""
 
-from .cell import (
-    STATUS_BUSY,
-    STATUS_IDLE,
-    STATUS_UNDETERMINED,
-    ZONE_GREEN,
-    ZONE_ORANGE,
-    ZONE_RED,
-    Cell,
-    TaskEvent,
-    TaskHandle,
-    TaskSpec,
-)
+from .cell import Cell
 from .config import DEFAULT_CONFIG_PATH, CellConfig, load_config
 from .errors import (
     ConfigError,
@@ -26,6 +15,8 @@ from .errors import (
     UnknownAgentError,
     UnknownTaskError,
 )
+from .safety import ZONE_GREEN, ZONE_ORANGE, ZONE_RED
+from .tasks import STATUS_BUSY, STATUS_IDLE, STATUS_UNDETERMINED, TaskEvent, TaskHandle, TaskSpec
 
 __all__ = [
     "Cell", "TaskEvent", "TaskHandle", "TaskSpec", "CellConfig", "load_config", "DEFAULT_CONFIG_PATH",

@@ -95,6 +95,7 @@ robot:
     tcp_velocity: 0.15         # m/s, cap for the vertical approach/retreat near a cube
     min_segment_time: 0.3      # s
   approach_height: 0.12        # pre-grasp / pre-release pose above the target
+  grasp_offset: 0.01           # TCP above a cube's centre when grasping it; a held cube hangs this far below the TCP
   grasp_time: 0.5              # gripper closing
   release_time: 0.4            # gripper opening
   planning_time:               # motion planning before the robot moves (log-normal, seeded)
@@ -151,6 +152,7 @@ safety:                        # ISO/TS 15066 speed and separation monitoring (a
   # A protective stop restarts automatically only this long after the separation is restored
   # (a restart hysteresis, so the robot does not jerk on and off at the zone border).
   resume_delay: 2.0
+  report_distance: 5.0         # min_distance() and state() report the distance up to this (farther: this value)
 
 render:                        # default camera of render_png (TinyRenderer, CPU only)
   camera_target: [1.85, 0.0, 0.8]
@@ -158,3 +160,47 @@ render:                        # default camera of render_png (TinyRenderer, CPU
   camera_yaw: 35.0             # degrees; 0 looks from the human's side along +y
   camera_pitch: -45.0
   fov: 50.0
+  clip: [0.05, 20.0]           # near and far clipping planes, m
+  light_direction: [0.6, -1.0, 2.0]
+  shadows: true
+  overlay:                     # the text panel of render_png(annotate=True); colours RGB(A) 0-255, sizes in pixels
+    zone_colors: {green: [20, 140, 40], orange: [225, 115, 0], red: [210, 20, 20]}   # the time/zone line
+    text_color: [25, 25, 25]   # one line per agent
+    legend_color: [90, 90, 90] # the zone thresholds
+    background: [255, 255, 255, 200]
+    font_size: [10, 22]        # min, max; in between: image height / lines_per_height
+    lines_per_height: 38
+    padding: 6
+    line_gap: 5
+
+appearance:                    # drawn only: colours (RGBA 0-1) and shapes no distance query sees
+  floor: {size: [5.0, 3.2], thickness: 0.01, color: [0.82, 0.82, 0.8, 1.0]}   # top at z = 0, centred under the table
+  table_color: [0.72, 0.6, 0.45, 1.0]
+  table_legs: {width: 0.06, inset: 0.06, color: [0.4, 0.4, 0.42, 1.0]}       # inset: leg centre from the top's edges
+  paint:                       # the shared and release areas painted on the table top
+    thickness: 0.002
+    shared_lift: 0.001         # paint centre above the table top; the release areas a little higher,
+    release_lift: 0.0015       # so they stay visible where they overlap the shared area
+    release_margin: 0.045      # beyond the outer slot centres
+  area_colors:
+    shared: [0.62, 0.74, 0.95, 1.0]
+    robot: [0.62, 0.85, 0.62, 1.0]    # the robot's release area
+    human: [0.95, 0.9, 0.55, 1.0]     # the human's
+    other: [0.8, 0.8, 0.8, 1.0]       # any further release area
+  cube_colors:
+    white: [0.96, 0.96, 0.96, 1.0]
+    orange: [1.0, 0.48, 0.05, 1.0]
+    blue: [0.12, 0.32, 0.92, 1.0]
+  robot:                       # UR's mtl colours are very dark: the big links get the familiar UR blue-grey
+    link_color: [0.62, 0.72, 0.8, 1.0]
+    lightened_links: [upper_arm_link, forearm_link]
+  human:
+    skin: [0.93, 0.76, 0.62, 1.0]     # head, forearm, hand
+    shirt: [0.16, 0.5, 0.36, 1.0]     # torso, upper arms
+    jeans: [0.2, 0.25, 0.45, 1.0]
+    torso_box: [1.1, 0.7, 0.8]        # the torso is drawn as a box: half extents in torso radii (z: beyond half its length)
+    leg_radius: 0.07
+    leg_gap: 0.06                     # a leg ends this far below the hip and above the floor
+    leg_spread: 0.09                  # leg axis from the hip centre, sideways
+    left_arm: {length: 0.5, radius: 0.045}   # hangs still
+    left_arm_offset: [-0.03, 0.0, -0.27]     # its centre from the left shoulder

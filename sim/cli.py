@@ -103,7 +103,7 @@ def tasks(config: Optional[Path] = _CONFIG) -> None:
         cfg = load_config(config)
     except SimError as exc:
         _fail(exc)
-    from .cell import build_catalogue
+    from .tasks import build_catalogue
 
     specs = build_catalogue(cfg.robot.name, cfg.human.name)
     typer.echo(json.dumps([s.to_properties() for s in specs.values()], indent=2))

@@ -15,6 +15,11 @@ DEFAULT_CONFIG_PATH = Path(__file__).with_name("cell.yaml")
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Prob = Annotated[float, Field(ge=0, le=1)]
+Unit = Annotated[float, Field(ge=0, le=1)]
+RGBA = tuple[Unit, Unit, Unit, Unit]  # body colours, 0-1
+Byte = Annotated[int, Field(ge=0, le=255)]
+RGB8 = tuple[Byte, Byte, Byte]  # image colours, 0-255
+Pixels = Annotated[int, Field(ge=0, le=200)]
 
 
 class _Model(BaseModel):
@@ -99,6 +104,7 @@ class RobotSettings(_Model):
     home: tuple[float, float, float, float, float, float, float]
     speed: RobotSpeed
     approach_height: Pos
+    grasp_offset: NonNeg
     grasp_time: NonNeg
     release_time: NonNeg
     planning_time: LogNormalSetting
@@ -175,11 +181,35 @@ class SafetySettings(_Model):
     # After a protective stop the robot restarts automatically only this long after the separation
     # is restored (0: at once).
     resume_delay: Annotated[float, Field(ge=0, le=10)] = 0.0
+    report_distance: Pos
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySettings":
         if self.red_distance >= self.orange_distance:
             raise ValueError("safety.red_distance must be smaller than safety.orange_distance")
+        return self
+
+
+class ZoneColors(_Model):
+    green: RGB8
+    orange: RGB8
+    red: RGB8
+
+
+class Overlay(_Model):
+    zone_colors: ZoneColors
+    text_color: RGB8
+    legend_color: RGB8
+    background: tuple[Byte, Byte, Byte, Byte]
+    font_size: tuple[Annotated[int, Field(ge=6, le=200)], Annotated[int, Field(ge=6, le=200)]]
+    lines_per_height: Annotated[int, Field(ge=1)]
+    padding: Pixels
+    line_gap: Pixels
+
+    @model_validator(mode="after")
+    def _font_range(self) -> "Overlay":
+        if self.font_size[0] > self.font_size[1]:
+            raise ValueError(f"font_size {self.font_size}: the minimum exceeds the maximum")
         return self
 
 
@@ -189,6 +219,76 @@ class RenderSettings(_Model):
     camera_yaw: float = 35.0
     camera_pitch: float = -45.0
     fov: Annotated[float, Field(gt=1, lt=170)] = 50.0
+    clip: tuple[Pos, Pos]
+    light_direction: tuple[float, float, float]
+    shadows: bool
+    overlay: Overlay
+
+    @model_validator(mode="after")
+    def _clip_order(self) -> "RenderSettings":
+        if self.clip[0] >= self.clip[1]:
+            raise ValueError(f"render.clip {self.clip}: the near plane must be closer than the far one")
+        return self
+
+
+class FloorLook(_Model):
+    size: tuple[Pos, Pos]
+    thickness: Pos
+    color: RGBA
+
+
+class TableLegs(_Model):
+    width: Pos
+    inset: NonNeg
+    color: RGBA
+
+
+class Paint(_Model):
+    thickness: Pos
+    shared_lift: NonNeg
+    release_lift: NonNeg
+    release_margin: NonNeg
+
+
+class AreaColors(_Model):
+    shared: RGBA
+    robot: RGBA
+    human: RGBA
+    other: RGBA
+
+
+class CubeColors(_Model):
+    white: RGBA
+    orange: RGBA
+    blue: RGBA
+
+
+class RobotLook(_Model):
+    link_color: RGBA
+    lightened_links: tuple[str, ...]
+
+
+class HumanLook(_Model):
+    skin: RGBA
+    shirt: RGBA
+    jeans: RGBA
+    torso_box: tuple[Pos, Pos, Pos]
+    leg_radius: Pos
+    leg_gap: NonNeg
+    leg_spread: NonNeg
+    left_arm: Capsule
+    left_arm_offset: tuple[float, float, float]
+
+
+class Appearance(_Model):
+    floor: FloorLook
+    table_color: RGBA
+    table_legs: TableLegs
+    paint: Paint
+    area_colors: AreaColors
+    cube_colors: CubeColors
+    robot: RobotLook
+    human: HumanLook
 
 
 class CellConfig(_Model):
@@ -201,7 +301,8 @@ class CellConfig(_Model):
     robot: RobotSettings
     human: HumanSettings
     safety: SafetySettings
-    render: RenderSettings = RenderSettings()
+    render: RenderSettings
+    appearance: Appearance
 
     @model_validator(mode="after")
     def _areas_per_agent(self) -> "CellConfig":
@@ -210,6 +311,12 @@ class CellConfig(_Model):
                 raise ValueError(f"release_areas has no entry for agent {agent!r}")
         if self.robot.name == self.human.name:
             raise ValueError("robot and human need different names")
+        return self
+
+    @model_validator(mode="after")
+    def _legs_fit(self) -> "CellConfig":
+        if self.human.hip_height <= 2 * self.appearance.human.leg_gap:
+            raise ValueError("appearance.human.leg_gap leaves no leg below human.hip_height")
         return self
 
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-from .cell import Cell, TaskEvent
+from .cell import Cell
+from .tasks import TaskEvent
 
 # The mosaic-24 goal with the human/robot split of the authors' runs: the robot picks and places
 # four orange and two blue cubes, the human four white and two blue, each place right after its pick.

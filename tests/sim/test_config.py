@@ -55,3 +55,15 @@ def test_unreachable_cube_fails_at_startup(tmp_path):
     path = _write(tmp_path, lambda r: r["cubes"]["orange"].update(origin=[2.3, -0.39]))
     with pytest.raises(ConfigError, match="cube orange_.*robot cannot reach"):
         Cell(config_path=path)
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda r: r.pop("appearance"), "appearance: Field required"),
+    (lambda r: r["render"].update(clip=[20.0, 0.05]), "near plane must be closer"),
+    (lambda r: r["render"]["overlay"].update(font_size=[30, 10]), "minimum exceeds the maximum"),
+    (lambda r: r["appearance"]["human"].update(leg_gap=0.5), "leaves no leg"),
+    (lambda r: r["appearance"]["cube_colors"]["blue"].__setitem__(0, 1.5), "appearance.cube_colors.blue.0"),
+])
+def test_scene_look_is_validated(tmp_path, mutate, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(_write(tmp_path, mutate))

@@ -29,13 +29,14 @@ def test_mosaic24_completes_and_fills_both_release_areas(cell):
 def test_robot_and_human_stay_above_the_table(cell):
     """Sample the whole plan: no robot link and no human part goes into the table top."""
     worst = {"robot": np.inf, "human": np.inf}
-    c = {"physicsClientId": cell._client}  # internal handles: the table body is not public API
+    scene = cell._scene  # internal handles: the table body is not public API
+    c = {"physicsClientId": scene.client}
 
     def check(_cell):
-        for pt in p.getClosestPoints(cell._robot, cell._table, 0.05, **c):
+        for pt in p.getClosestPoints(scene.robot.body, scene.table, 0.05, **c):
             worst["robot"] = min(worst["robot"], pt[8])
-        for body in cell._human_parts.values():
-            for pt in p.getClosestPoints(body, cell._table, 0.05, **c):
+        for body in scene.human.part_bodies:
+            for pt in p.getClosestPoints(body, scene.table, 0.05, **c):
                 worst["human"] = min(worst["human"], pt[8])
         return False
 

@@ -142,7 +142,7 @@ def test_culled_distance_equals_exhaustive_query(cell):
 
     def check(c):
         for cutoff in (c.config.safety.orange_distance, 5.0):
-            diffs.append(abs(c._query_distance(cutoff) - c._query_distance_exhaustive(cutoff)))
+            diffs.append(abs(c._safety.distance(cutoff) - c._safety.distance_exhaustive(cutoff)))
         return False
 
     plan = {a: seq[:6] for a, seq in mosaic24_plan(cell).items()}

@@ -193,7 +193,7 @@ def test_human_pick_ends_holding_the_cube_lifted_where_it_was_grasped(cell, do_a
     h, hc, s = cell.human_name, cell.config.human, cell.config.cube_size
     ev = do_alone(cell, h, "pick_blue_box")
     cube = cell.state()["cubes"][ev.cube]
-    home = np.array(cell._cubes[ev.cube].home)  # the cube's table slot
+    home = np.array(cell._scene.stock.cubes[ev.cube].home)  # the cube's table slot
     grasp = home + [0.0, 0.0, s / 2 + hc.hand_radius]
     assert _hand(cell) == pytest.approx(grasp + [0.0, 0.0, hc.pick_lift], abs=1e-6)
     assert cell.holding(h) == ev.cube and cube["where"] == "held"
@@ -209,7 +209,7 @@ def test_human_place_starts_where_the_pick_left_the_hand_and_ends_at_rest(cell, 
     start = _hand(cell)
     cell.set_idle(cell.robot_name)
     handle = cell.start_task(h, f"place_blue_box_{h}")
-    slot = np.array(next(sl.pos for sl in cell._slots[h] if sl.id == handle.slot))
+    slot = np.array(next(sl.pos for sl in cell._scene.stock.slots[h] if sl.id == handle.slot))
     path = [start]
     while not handle.done:
         cell.advance_until_event(max_sim_time=0.05)
@@ -249,9 +249,9 @@ def test_failed_human_grasp_withdraws_the_empty_hand():
 def test_robot_place_starts_where_its_pick_ended(cell, do_alone):
     r, rc = cell.robot_name, cell.config.robot
     ev = do_alone(cell, r, "pick_blue_box")
-    home = np.array(cell._cubes[ev.cube].home)
+    home = np.array(cell._scene.stock.cubes[ev.cube].home)
     tcp = np.array(cell.tcp_position())
-    assert tcp == pytest.approx(home + [0.0, 0.0, 0.01 + rc.approach_height], abs=3e-3)
+    assert tcp == pytest.approx(home + [0.0, 0.0, rc.grasp_offset + rc.approach_height], abs=3e-3)
     q_end = np.array(cell.state()["agents"][r]["joints"])
     cell.set_idle(cell.human_name)
     handle = cell.start_task(r, f"place_blue_box_{r}")
