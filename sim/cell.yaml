@@ -84,6 +84,7 @@ robot:
     height: 0.72               # rail top
     carriage: [0.3, 0.3, 0.05] # carriage box; the UR5e base sits on top of it
   gripper_length: 0.15         # tool flange to TCP (finger tips)
+  gripper_width: 0.08          # square section of the gripper's collision box (what the safety monitor sees)
   finger_length: 0.05
   # Home: axis position, then the six UR5e joints (pan, lift, elbow, wrist 1-3); tool pointing down.
   home: [0.85, -1.5708, -1.7, 1.9, -1.7708, -1.5708, 0.0]
@@ -191,9 +192,17 @@ appearance:                    # drawn only: colours (RGBA 0-1) and shapes no di
     white: [0.96, 0.96, 0.96, 1.0]
     orange: [1.0, 0.48, 0.05, 1.0]
     blue: [0.12, 0.32, 0.92, 1.0]
-  robot:                       # UR's mtl colours are very dark: the big links get the familiar UR blue-grey
-    link_color: [0.62, 0.72, 0.8, 1.0]
+  robot:
+    link_color: [0.62, 0.72, 0.8, 1.0]   # UR's mtl colours are very dark: these links get the familiar UR blue-grey
     lightened_links: [upper_arm_link, forearm_link]
+    rail_color: [0.35, 0.35, 0.38, 1.0]
+    carriage_color: [0.55, 0.56, 0.6, 1.0]
+    gripper_color: [0.12, 0.12, 0.12, 1.0]
+    rail_beam: [0.24, 0.12]           # width, height of the rail beam; its top at robot.rail.height
+    rail_posts: 0.08                  # square section of the two posts under the rail, centred this far in from its ends
+    gripper_radius: 0.04              # the gripper's body, a cylinder
+    finger_size: [0.02, 0.012]        # x, y section of each finger
+    finger_offset: 0.03               # finger centres from the gripper axis (y)
   human:
     skin: [0.93, 0.76, 0.62, 1.0]     # head, forearm, hand
     shirt: [0.16, 0.5, 0.36, 1.0]     # torso, upper arms

@@ -100,6 +100,7 @@ class RobotSettings(_Model):
     name: str = "ur5_on_guide"
     rail: RailSettings
     gripper_length: Pos
+    gripper_width: Pos
     finger_length: Pos
     home: tuple[float, float, float, float, float, float, float]
     speed: RobotSpeed
@@ -266,6 +267,14 @@ class CubeColors(_Model):
 class RobotLook(_Model):
     link_color: RGBA
     lightened_links: tuple[str, ...]
+    rail_color: RGBA
+    carriage_color: RGBA
+    gripper_color: RGBA
+    rail_beam: tuple[Pos, Pos]
+    rail_posts: Pos
+    gripper_radius: Pos
+    finger_size: tuple[Pos, Pos]
+    finger_offset: NonNeg
 
 
 class HumanLook(_Model):

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
 
 import airo_models
+
+from .config import RobotLook, RobotSettings
 
 UR5E_JOINTS = (
     "shoulder_pan_joint",
@@ -24,20 +25,6 @@ UR5E_JOINTS = (
 )
 AXIS_JOINT = "axis_joint"
 TCP_LINK = "tcp"
-
-
-@dataclass(frozen=True)
-class RailGeometry:
-    """Rail and carriage dimensions, in metres (frame: rail origin, x along the axis)."""
-
-    length: float
-    travel: float
-    rail_height: float
-    carriage_size: tuple[float, float, float]
-    axis_velocity: float
-    gripper_length: float
-    finger_length: float
-    use_visual_meshes: bool = True
 
 
 _TINY_INERTIAL = (
@@ -70,35 +57,29 @@ def _ur5e_body(use_visual_meshes: bool) -> str:
     return text[start:end]
 
 
-def build_urdf(geometry: RailGeometry) -> str:
-    """URDF text of rail + carriage + UR5e + gripper. The rail link is the fixed base; it has no
-    collision shape so that distance queries only see the moving parts of the robot."""
-    g = geometry
-    cx, cy, cz = g.carriage_size
-    rail_w = cy * 0.8
-    finger_w = 0.012
-    gripper_body = g.gripper_length - g.finger_length
-    return f"""<?xml version="1.0"?>
-<robot name="ur5_on_guide">
-  <material name="rail_grey"><color rgba="0.35 0.35 0.38 1"/></material>
-  <material name="carriage_grey"><color rgba="0.55 0.56 0.6 1"/></material>
-  <material name="gripper_black"><color rgba="0.12 0.12 0.12 1"/></material>
-  <link name="rail">
+def _rgba(rgba) -> str:
+    return " ".join(f"{v:g}" for v in rgba)
+
+
+def _rail_links(rc: RobotSettings, look: RobotLook) -> str:
+    """The rail (the fixed base: drawn only, so distance queries see only moving parts) on two
+    posts, and the carriage box the UR5e stands on."""
+    rail = rc.rail
+    cx, cy, cz = rail.carriage
+    beam_w, beam_h = look.rail_beam
+    post, post_h = look.rail_posts, rail.height - look.rail_beam[1]
+    posts = "".join(f"""
     <visual>
-      <origin xyz="{g.length / 2:.4f} 0 {g.rail_height - 0.06:.4f}"/>
-      <geometry><box size="{g.length:.4f} {rail_w:.4f} 0.12"/></geometry>
+      <origin xyz="{x:.4f} 0 {post_h / 2:.4f}"/>
+      <geometry><box size="{post:.4f} {post:.4f} {post_h:.4f}"/></geometry>
       <material name="rail_grey"/>
-    </visual>
+    </visual>""" for x in (post, rail.length - post))
+    return f"""  <link name="rail">
     <visual>
-      <origin xyz="0.08 0 {(g.rail_height - 0.12) / 2:.4f}"/>
-      <geometry><box size="0.08 0.08 {g.rail_height - 0.12:.4f}"/></geometry>
+      <origin xyz="{rail.length / 2:.4f} 0 {rail.height - beam_h / 2:.4f}"/>
+      <geometry><box size="{rail.length:.4f} {beam_w:.4f} {beam_h:.4f}"/></geometry>
       <material name="rail_grey"/>
-    </visual>
-    <visual>
-      <origin xyz="{g.length - 0.08:.4f} 0 {(g.rail_height - 0.12) / 2:.4f}"/>
-      <geometry><box size="0.08 0.08 {g.rail_height - 0.12:.4f}"/></geometry>
-      <material name="rail_grey"/>
-    </visual>
+    </visual>{posts}
     {_TINY_INERTIAL}
   </link>
   <link name="carriage">
@@ -116,35 +97,32 @@ def build_urdf(geometry: RailGeometry) -> str:
   <joint name="{AXIS_JOINT}" type="prismatic">
     <parent link="rail"/>
     <child link="carriage"/>
-    <origin xyz="{(g.length - g.travel) / 2:.4f} 0 {g.rail_height + cz:.4f}"/>
+    <origin xyz="{(rail.length - rail.travel) / 2:.4f} 0 {rail.height + cz:.4f}"/>
     <axis xyz="1 0 0"/>
-    <limit lower="0" upper="{g.travel:.4f}" effort="1000" velocity="{g.axis_velocity:.4f}"/>
-  </joint>
-  <joint name="carriage-base_link" type="fixed">
-    <parent link="carriage"/>
-    <child link="base_link"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
-  </joint>
-{_ur5e_body(g.use_visual_meshes)}
-  <link name="gripper">
+    <limit lower="0" upper="{rail.travel:.4f}" effort="1000" velocity="{rc.speed.axis_velocity:.4f}"/>
+  </joint>"""
+
+
+def _gripper_links(rc: RobotSettings, look: RobotLook) -> str:
+    """A cylinder with two fingers on the tool flange (collision: one box of `gripper_width`
+    square), and the TCP frame at the finger tips."""
+    body = rc.gripper_length - rc.finger_length
+    fx, fy = look.finger_size
+    fingers = "".join(f"""
     <visual>
-      <origin xyz="0 0 {gripper_body / 2:.4f}"/>
-      <geometry><cylinder radius="0.04" length="{gripper_body:.4f}"/></geometry>
+      <origin xyz="0 {y:.4f} {body + rc.finger_length / 2:.4f}"/>
+      <geometry><box size="{fx:.4f} {fy:.4f} {rc.finger_length:.4f}"/></geometry>
       <material name="gripper_black"/>
-    </visual>
+    </visual>""" for y in (look.finger_offset, -look.finger_offset))
+    return f"""  <link name="gripper">
     <visual>
-      <origin xyz="0 0.03 {gripper_body + g.finger_length / 2:.4f}"/>
-      <geometry><box size="0.02 {finger_w} {g.finger_length:.4f}"/></geometry>
+      <origin xyz="0 0 {body / 2:.4f}"/>
+      <geometry><cylinder radius="{look.gripper_radius:.4f}" length="{body:.4f}"/></geometry>
       <material name="gripper_black"/>
-    </visual>
-    <visual>
-      <origin xyz="0 -0.03 {gripper_body + g.finger_length / 2:.4f}"/>
-      <geometry><box size="0.02 {finger_w} {g.finger_length:.4f}"/></geometry>
-      <material name="gripper_black"/>
-    </visual>
+    </visual>{fingers}
     <collision>
-      <origin xyz="0 0 {g.gripper_length / 2:.4f}"/>
-      <geometry><box size="0.08 0.08 {g.gripper_length:.4f}"/></geometry>
+      <origin xyz="0 0 {rc.gripper_length / 2:.4f}"/>
+      <geometry><box size="{rc.gripper_width:.4f} {rc.gripper_width:.4f} {rc.gripper_length:.4f}"/></geometry>
     </collision>
     <inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
   </link>
@@ -157,7 +135,24 @@ def build_urdf(geometry: RailGeometry) -> str:
   <joint name="gripper-tcp" type="fixed">
     <parent link="gripper"/>
     <child link="{TCP_LINK}"/>
-    <origin xyz="0 0 {g.gripper_length:.4f}"/>
+    <origin xyz="0 0 {rc.gripper_length:.4f}"/>
+  </joint>"""
+
+
+def build_urdf(rc: RobotSettings, look: RobotLook, use_visual_meshes: bool = True) -> str:
+    """URDF text of rail + carriage + UR5e + gripper."""
+    return f"""<?xml version="1.0"?>
+<robot name="ur5_on_guide">
+  <material name="rail_grey"><color rgba="{_rgba(look.rail_color)}"/></material>
+  <material name="carriage_grey"><color rgba="{_rgba(look.carriage_color)}"/></material>
+  <material name="gripper_black"><color rgba="{_rgba(look.gripper_color)}"/></material>
+{_rail_links(rc, look)}
+  <joint name="carriage-base_link" type="fixed">
+    <parent link="carriage"/>
+    <child link="base_link"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
+{_ur5e_body(use_visual_meshes)}
+{_gripper_links(rc, look)}
 </robot>
 """

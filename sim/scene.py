@@ -16,7 +16,7 @@ from .config import CellConfig, Grid
 from .errors import NoFreeSlotError, RenderUnavailableError
 from .human import BodyPose, HumanKinematics
 from .robot import RobotKinematics, joint_indices
-from .robot_urdf import RailGeometry, build_urdf
+from .robot_urdf import build_urdf
 
 _UPRIGHT = (0.0, 0.0, 0.0, 1.0)
 _PARKED = (0.0, 0.0, -5.0)  # under the floor until first posed
@@ -190,16 +190,10 @@ class RobotBody:
 
     def __init__(self, client: int, cfg: CellConfig):
         rc, self.c = cfg.robot, {"physicsClientId": client}
-        geom = RailGeometry(
-            length=rc.rail.length, travel=rc.rail.travel, rail_height=rc.rail.height,
-            carriage_size=tuple(rc.rail.carriage), axis_velocity=rc.speed.axis_velocity,
-            gripper_length=rc.gripper_length, finger_length=rc.finger_length,
-            use_visual_meshes=cfg.sim.visual_meshes,
-        )
         with tempfile.TemporaryDirectory(prefix="coworkcell-sim-") as tmp:
             urdf = os.path.join(tmp, "ur5_on_guide.urdf")
             with open(urdf, "w", encoding="utf-8") as f:
-                f.write(build_urdf(geom))
+                f.write(build_urdf(rc, cfg.appearance.robot, cfg.sim.visual_meshes))
             with quiet():
                 self.body = p.loadURDF(urdf, basePosition=rc.rail.origin, useFixedBase=True,
                                        flags=p.URDF_USE_MATERIAL_COLORS_FROM_MTL, **self.c)
