@@ -79,15 +79,14 @@ class Cell:
         self._seed, self._epoch, self._k, self._next_task_id = int(seed), float(epoch), 0, 1
         self.robot_name, self.human_name = cfg.robot.name, cfg.human.name
         self.tasks: dict[str, TaskSpec] = build_catalogue(self.robot_name, self.human_name)
-        self._closed = True
+        self._closed = True  # nothing to close until the scene exists (Scene cleans up after itself)
         self._scene = Scene(cfg, gui)
         self._closed = False
         try:
             self._safety = SafetyMonitor(self._scene, cfg, self.dt)
-            self._movers: dict[str, Mover] = {
-                self.robot_name: RobotMotion(self._scene, cfg, self._safety.robot_moved),
-                self.human_name: HumanMotion(self._scene, cfg, self._safety.human_moved),
-            }
+            self._robot = RobotMotion(self._scene, cfg, self._safety.robot_moved)
+            self._human = HumanMotion(self._scene, cfg, self._safety.human_moved)
+            self._movers: dict[str, Mover] = {self.robot_name: self._robot, self.human_name: self._human}
             check_reach(self._movers, self.tasks, self._scene.stock)
         except Exception:
             self.close()
@@ -199,7 +198,7 @@ class Cell:
         return self._scene.robot.tcp_position()
 
     def hand_position(self) -> tuple[float, float, float]:
-        return tuple(float(v) for v in self._movers[self.human_name].hand)
+        return tuple(float(v) for v in self._human.hand)
 
     def state(self) -> dict[str, Any]:
         """Snapshot as plain JSON-able data: time, safety, both agents, every cube."""
@@ -268,11 +267,10 @@ class Cell:
             a.status = STATUS_BUSY
             return handle
 
-    def _idle_mover(self, name: str) -> Mover:
+    def _check_not_busy(self, name: str) -> None:
         a = self._agents[name]
         if a.status == STATUS_BUSY:
             raise TaskNotAllowedError(f"{a.name} is executing {a.running.spec.name}; cannot pose it")
-        return a.mover
 
     def pose_human(self, hand: tuple[float, float, float], hip_x: float | None = None,
                    lean: float | None = None) -> str:
@@ -281,7 +279,8 @@ class Cell:
         time does not move."""
         with self._lock:
             self._check_open()
-            human = self._idle_mover(self.human_name)
+            self._check_not_busy(self.human_name)
+            human = self._human
             target = tuple(float(v) for v in hand)
             if len(target) != 3 or not all(math.isfinite(v) for v in target):
                 raise ValueError(f"hand must be three finite coordinates, got {hand!r}")
@@ -298,13 +297,13 @@ class Cell:
         """Set the (not busy) robot's joints [axis, 6 arm joints]; returns the resulting zone."""
         with self._lock:
             self._check_open()
-            robot = self._idle_mover(self.robot_name)
+            self._check_not_busy(self.robot_name)
             q = np.asarray(joints, dtype=float)
             if q.shape != (7,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"joints must be 7 finite values [axis, 6 arm joints], got {joints!r}")
             if not 0.0 <= q[0] <= self.config.robot.rail.travel:
                 raise ValueError(f"axis position {q[0]} outside [0, {self.config.robot.rail.travel}]")
-            robot.to(q)
+            self._robot.to(q)
             self._safety.update(self._k)
             return self.zone
 
@@ -312,7 +311,7 @@ class Cell:
         """Joints [axis, 6 arm joints] that put the TCP at `tcp` with the tool pointing down
         (ValueError if out of reach)."""
         with self._lock:
-            return [float(v) for v in self._scene.robot.kinematics.ik(tuple(float(v) for v in tcp))]
+            return [float(v) for v in self._robot.kin.ik(tuple(float(v) for v in tcp))]
 
     def cancel(self, agent: str) -> TaskEvent:
         """Stop the agent's running task where it is (outcome 0, reason "cancelled"). A cube

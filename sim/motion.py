@@ -120,7 +120,8 @@ class Mover:
         """Phases of `spec` from the current pose, and the planning/reaction time among them."""
         if spec.type == "pause":
             return [Phase("wait", float(duration), False)], 0.0
-        return self._plan(spec, cube.home if cube is not None else (slot.pos if slot else None), cube, slot, rng)
+        target = cube.home if cube is not None else slot.pos if slot is not None else None
+        return self._plan(spec, target, cube, slot, rng)
 
     def _plan(self, spec, target, cube, slot, rng) -> tuple[list[Phase], float]:
         raise NotImplementedError

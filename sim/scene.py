@@ -242,27 +242,29 @@ class HumanBody:
         self.left_arm = shapes.capsule(look.left_arm.radius, look.left_arm.length, look.shirt, collision=False)
 
     def set(self, pose: BodyPose) -> None:
-        hc, look, move = self.cfg, self.look, self.shapes.move
+        hc, look, c = self.cfg, self.look, self.shapes.c
+        move = p.resetBasePositionAndOrientation  # directly: nine calls per human step
+        torso, head, upper, fore, hand = self.part_bodies
         ax = pose.chest_axis
         # Torso capsule: its straight part starts a radius above the hip.
         torso_c = pose.hip + ax * (hc.torso.radius + hc.torso.length / 2)
         orn = quat_z_to(ax)
-        move(self.parts["torso"], torso_c.tolist(), orn)
-        move(self.parts["head"], pose.head.tolist(), orn)
+        move(torso, torso_c.tolist(), orn, **c)
+        move(head, pose.head.tolist(), orn, **c)
         se = pose.elbow - pose.shoulder
-        move(self.parts["upper_arm"], ((pose.shoulder + pose.elbow) / 2).tolist(), quat_z_to(se))
+        move(upper, ((pose.shoulder + pose.elbow) / 2).tolist(), quat_z_to(se), **c)
         eh = pose.hand - pose.elbow
         n = float(np.linalg.norm(eh))
         wrist = pose.elbow + eh * (hc.forearm.length / self.kinematics.l2) if n > 1e-9 else pose.elbow
-        move(self.parts["forearm"], ((pose.elbow + wrist) / 2).tolist(), quat_z_to(eh))
-        move(self.parts["hand"], pose.hand.tolist())
+        move(fore, ((pose.elbow + wrist) / 2).tolist(), quat_z_to(eh), **c)
+        move(hand, pose.hand.tolist(), _UPRIGHT, **c)
         self.part_centers = np.array([torso_c, pose.head, (pose.shoulder + pose.elbow) / 2,
                                       (pose.elbow + wrist) / 2, pose.hand])
         leg_z = (hc.hip_height - 2 * look.leg_gap) / 2 + look.leg_gap
         for side, leg in zip((-1, 1), self.legs):
-            move(leg, (pose.hip[0] + side * look.leg_spread, pose.hip[1], leg_z))
+            move(leg, (pose.hip[0] + side * look.leg_spread, pose.hip[1], leg_z), _UPRIGHT, **c)
         ls, off = pose.left_shoulder, look.left_arm_offset
-        move(self.left_arm, (ls[0] + off[0], ls[1] + off[1], ls[2] + off[2]))
+        move(self.left_arm, (ls[0] + off[0], ls[1] + off[1], ls[2] + off[2]), _UPRIGHT, **c)
 
 
 class Scene:
