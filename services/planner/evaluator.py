@@ -6,13 +6,16 @@ Execution model: as soon as possible. A task starts when (1) it is the next task
 
 Coupling (see ``model.py``): while the other agents run tasks j, task i progresses at rate
 
-    r_i = 1 - Σ_{j running on another agent} (1 - 1/s_ij)
+    r_i = Π_{j running on another agent} 1/s_ij
 
 i.e. 1/s_ij with one other agent busy on j, 1 when the others are idle; task i ends when its
 progress reaches d̂_i. Rates only change when a task starts or ends, so the simulation jumps from
-event to event and is exact (no time step). With more than two agents the slowdowns add up; the rate
-is kept at least ``min_rate`` so a task always finishes. This is the same duration law the CP-SAT
-solver optimises (d_i = d̂_i + Σ_j (1 - 1/s_ij) o_ij), so the two agree up to the solver's time unit.
+event to event and is exact (no time step). With more than two agents the factors multiply (as in
+the statistics' rate and robust fits); the rate is kept at least ``min_rate`` so a task always
+finishes. With two agents this is exactly the duration law the CP-SAT solver optimises
+(d_i = d̂_i + Σ_j (1 - 1/s_ij) o_ij), so the two agree up to the solver's time unit; with three
+agents running at once the solver's law adds the slowdowns (linear in the overlaps), a first-order
+approximation, and the plan it returns is the one the evaluator scores best.
 
 At most one task per agent runs at a time, so each event touches a handful of tasks: the loop is
 plain Python over agents (numpy would only add call overhead at this size).
@@ -58,12 +61,15 @@ class Deadlock(Exception):
 
 def simulate(sequences: Sequence[Sequence[int]], preds: Sequence[Sequence[int]], work: Sequence[float],
              coupling: Sequence[Sequence[float]], node: Sequence[int] | None = None,
-             release: Sequence[float] | None = None, min_rate: float = 0.05) -> tuple[list[float], list[float]]:
+             release: Sequence[float] | None = None, min_rate: float = 0.05,
+             coupled_extra: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
     """ASAP event simulation on task indices.
 
     ``sequences[a]``: agent a's tasks in order; ``preds[k]``: tasks that must end before k starts;
     ``work[k]``: d̂ of task k; ``coupling[u][v]`` = 1 - 1/s between coupling nodes u, v (0 for the same
-    agent); ``node[k]``: task k's coupling node (default k). Returns (start, end) lists; raises Deadlock.
+    agent); ``node[k]``: task k's coupling node (default k); ``coupled_extra[k]``: work task k needs
+    besides per second it runs beside another agent's task (one execution's draw in a Monte Carlo
+    prediction; default 0). Returns (start, end) lists; raises Deadlock.
     """
     n = len(work)
     node = list(range(n)) if node is None else node
@@ -113,7 +119,9 @@ def simulate(sequences: Sequence[Sequence[int]], preds: Sequence[Sequence[int]],
             r = 1.0
             for j in running:
                 if j != k:
-                    r -= row[node[j]]
+                    r *= 1.0 - row[node[j]]
+            if coupled_extra is not None and len(running) > 1:
+                r -= coupled_extra[k]
             if r < min_rate:
                 r = min_rate
             rates.append(r)
@@ -149,12 +157,19 @@ def coupling_matrix(agents: Sequence[str], names: Sequence[str], model: CellMode
     return 1.0 - 1.0 / s
 
 
-def evaluate_plan(plan: Plan, model: CellModel, *, hold_to_planned: bool = False,
-                  min_rate: float = 0.05) -> Evaluation:
-    """Simulate ``plan`` under ``model``; raises PlanningError on a missing duration or a deadlock."""
+@dataclass
+class Prepared:
+    """A plan in the simulator's terms: task indices, one coupling node per distinct (agent, name)."""
+
+    work: list[float]                 # d̂ per task
+    node: list[int]                   # coupling node per task
+    keys: list[tuple[str, str]]       # (agent, name) per node
+    sequences: list[list[int]]
+    preds: list[list[int]]
+
+
+def prepare(plan: Plan, model: CellModel) -> Prepared:
     tasks = plan.tasks
-    if not tasks:
-        return Evaluation(0.0, {}, {})
     index = {t.id: k for k, t in enumerate(tasks)}
     work = []
     for t in tasks:
@@ -165,18 +180,35 @@ def evaluate_plan(plan: Plan, model: CellModel, *, hold_to_planned: bool = False
     # Coupling nodes: one per distinct (agent, name), so the matrix stays small.
     nodes: dict[tuple[str, str], int] = {}
     node = [nodes.setdefault((t.agent, t.name), len(nodes)) for t in tasks]
-    keys = list(nodes)
-    coupling = coupling_matrix([a for a, _ in keys], [n for _, n in keys], model).tolist()
     agents = sorted({t.agent for t in tasks})
     sequences = [[k for k, t in enumerate(tasks) if t.agent == a] for a in agents]
     preds = [[index[p] for p in t.precedence] for t in tasks]
-    release = [t.t_start_planned for t in tasks] if hold_to_planned else None
+    return Prepared(work, node, list(nodes), sequences, preds)
+
+
+def run_prepared(plan: Plan, prep: Prepared, work: Sequence[float], coupling: Sequence[Sequence[float]],
+                 release: Sequence[float] | None = None, min_rate: float = 0.05,
+                 coupled_extra: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
+    """simulate() for a prepared plan; a deadlock becomes a PlanningError naming the tasks."""
     try:
-        start, end = simulate(sequences, preds, work, coupling, node, release, min_rate)
+        return simulate(prep.sequences, prep.preds, work, coupling, prep.node, release, min_rate, coupled_extra)
     except Deadlock as exc:
+        tasks = plan.tasks
         raise PlanningError("plan deadlocks: " + "; ".join(
             f"{tasks[b].id} waits for {', '.join(tasks[p].id for p in w) or 'its agent'}"
             for b, w in exc.blocked)) from None
+
+
+def evaluate_plan(plan: Plan, model: CellModel, *, hold_to_planned: bool = False,
+                  min_rate: float = 0.05) -> Evaluation:
+    """Simulate ``plan`` under ``model``; raises PlanningError on a missing duration or a deadlock."""
+    tasks = plan.tasks
+    if not tasks:
+        return Evaluation(0.0, {}, {})
+    prep = prepare(plan, model)
+    coupling = coupling_matrix([a for a, _ in prep.keys], [n for _, n in prep.keys], model).tolist()
+    release = [t.t_start_planned for t in tasks] if hold_to_planned else None
+    start, end = run_prepared(plan, prep, prep.work, coupling, release, min_rate)
     ids = [t.id for t in tasks]
     return Evaluation(makespan=max(end), t_start=dict(zip(ids, start)), t_end=dict(zip(ids, end)))
 

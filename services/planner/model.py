@@ -19,6 +19,18 @@ fraction of the task's *progress* made alongside j (not of its wall time).
 A pair with no synergy document (never seen together) or a null synergy plans as s = 1 (no effect).
 Synergies below ``MIN_SYNERGY`` (least squares can give one negative value on the authors' data)
 are raised to it, and the change is recorded in ``CellModel.warnings``.
+
+Two sources (``CellModel.source``):
+
+* ``cell_model`` (the default, ``from_cell_model``): the statistics' cell model (method robust),
+  whose nominal duration is the duration when working alone and whose s is relative to it, exactly
+  the law above. It also carries the posterior (``TaskPosterior``), from which ``prediction.py``
+  gives a plan's mean makespan and an interval for one run.
+* ``paper`` (``from_documents``): task_durations and task_synergies as the authors compute them.
+  Planned with the rate law this is an approximation: d̂ is the mean over all the contexts the
+  task was seen in (slowdowns included) and s is relative to that mean, so the law counts the
+  average slowdown once in d̂ and again through s, while s < 1 (a task faster than its own average,
+  e.g. the robot while the human works far away) reads as a speed-up that does not exist.
 """
 from __future__ import annotations
 
@@ -26,6 +38,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
+
+import numpy as np
 
 from services.runtime.extjson import ExtJsonError, read_documents
 
@@ -48,10 +62,28 @@ def _number(value: Any) -> float | None:
 
 
 @dataclass
+class TaskPosterior:
+    """One task's posterior from the cell model: (log W, log s_1..p) ~ N(mean, cov) jointly; one
+    execution's work is W + N(0, spread²) and the time the others cost it varies by loss_cv (both
+    outlier_scale times wider with probability outlier_share)."""
+
+    columns: list[tuple[str, str]]   # (concurrent agent, concurrent task) of each s, in order
+    mean: np.ndarray
+    cov: np.ndarray
+    spread: float = 0.0
+    loss_cv: float = 0.0
+    outlier_share: float = 0.0
+    outlier_scale: float = 1.0
+
+
+@dataclass
 class CellModel:
     durations: dict[tuple[str, str], float]
     synergies: dict[SynergyKey, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    source: str = "paper"
+    posterior: dict[tuple[str, str], TaskPosterior] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)  # what the plan report says of the model
 
     @classmethod
     def from_documents(cls, duration_docs: Iterable[Mapping[str, Any]],
@@ -105,8 +137,50 @@ class CellModel:
             raise PlanningError(f"{durations_path}: no duration documents")
         return cls.from_documents(dur, syn)
 
+    @classmethod
+    def from_cell_model(cls, docs: Iterable[Mapping[str, Any]]) -> "CellModel":
+        """From cell_model documents (schemas/cell_model.schema.json); tasks without a nominal
+        duration (no successful execution yet) are left out."""
+        durations: dict[tuple[str, str], float] = {}
+        synergy_docs: list[dict[str, Any]] = []
+        posterior: dict[tuple[str, str], TaskPosterior] = {}
+        results = 0
+        for k, doc in enumerate(docs):
+            agent, name = doc.get("agent"), doc.get("name")
+            if not isinstance(agent, str) or not isinstance(name, str) or not agent or not name:
+                raise PlanningError(f"cell model document {k}: needs string 'agent' and 'name'")
+            results = max(results, int(doc.get("results") or 0))
+            w = _number(doc.get("nominal"))
+            if w is None:
+                continue
+            if w <= 0:
+                raise PlanningError(f"cell model ({agent}, {name}): nominal must be positive, got {w!r}")
+            durations[(agent, name)] = w
+            syn = doc.get("synergies") or []
+            synergy_docs += [{"agent": agent, "agent_skill": name, "concurrent_agent": s.get("concurrent_agent"),
+                              "concurrent_skill": s.get("concurrent_skill"), "synergy": s.get("synergy")} for s in syn]
+            post = doc.get("posterior")
+            if isinstance(post, Mapping):
+                mean = np.asarray(post.get("mean"), dtype=float)
+                cov = np.asarray(post.get("cov"), dtype=float)
+                if mean.shape != (len(syn) + 1,) or cov.shape != (mean.size, mean.size) or not np.isfinite(cov).all():
+                    raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
+                posterior[(agent, name)] = TaskPosterior(
+                    columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
+                    spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
+                    outlier_share=float(doc.get("outlier_share") or 0.0),
+                    outlier_scale=float(doc.get("outlier_scale") or 1.0))
+        if not durations:
+            raise PlanningError("the cell model has no task with a nominal duration yet")
+        model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],
+                                   synergy_docs)
+        model.source, model.posterior = "cell_model", posterior
+        model.info = {"source": "cell_model", "results": results}
+        return model
+
     def without_synergies(self) -> "CellModel":
-        return CellModel(durations=dict(self.durations), synergies={}, warnings=list(self.warnings))
+        return CellModel(durations=dict(self.durations), synergies={}, warnings=list(self.warnings),
+                         source=self.source, info=dict(self.info))
 
     def expected_duration(self, agent: str, name: str) -> float | None:
         return self.durations.get((agent, name))

@@ -22,6 +22,12 @@ class Method(str, Enum):
     paper = "paper"
     bayes = "bayes"
     rate = "rate"
+    robust = "robust"
+
+
+METHOD_HELP = ("paper (the authors' least squares) | bayes (their posterior) | rate (s relative to working "
+               "alone) | robust (the cell model: rate with priors and a likelihood that copes with gross "
+               "outliers; also prints the cell_model documents)")
 
 
 @app.callback()
@@ -55,15 +61,19 @@ def _load(results: Path, skip_invalid: bool):
 @app.command()
 def fit(
     results: Path = typer.Argument(..., help="Task results: mongoexport JSON array or JSON lines."),
-    method: Method = typer.Option(Method.paper, "--method", help="paper | bayes | rate"),
+    method: Method = typer.Option(Method.paper, "--method", help=METHOD_HELP),
     outliers: bool = typer.Option(False, "--outliers/--no-outliers",
-                                  help="IsolationForest outlier removal on the regression target."),
+                                  help="Drop what IsolationForest flags (the authors' rule), then fit: on the "
+                                       "regression target (paper, bayes) or on each execution's work at a first fit "
+                                       "(rate, robust). robust needs no such step (its contamination likelihood "
+                                       "discounts gross outliers by itself); it takes the option for comparison."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the JSON here instead of stdout."),
     skip_invalid: bool = typer.Option(False, "--skip-invalid",
                                       help="Drop invalid records (count reported on stderr)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the outlier forest and the bayes sampler."),
 ) -> None:
-    """Fit durations and synergies; print {"task_durations": [...], "task_synergies": [...]}."""
+    """Fit durations and synergies; print {"task_durations": [...], "task_synergies": [...]}
+    (and "cell_model": [...] with --method robust)."""
     from .estimate import fit as fit_results
 
     _, table = _load(results, skip_invalid)
@@ -89,7 +99,7 @@ def _slug(text: str) -> str:
 def charts(
     results: Path = typer.Argument(..., help="Task results: mongoexport JSON array or JSON lines."),
     out_dir: Path = typer.Option(Path("charts"), "--out-dir", help="Folder for the images."),
-    method: Method = typer.Option(Method.paper, "--method", help="paper | bayes | rate"),
+    method: Method = typer.Option(Method.paper, "--method", help=METHOD_HELP),
     recipe: Optional[list[str]] = typer.Option(None, "--recipe",
                                                help="Recipe(s) to draw a timeline of (default: the first)."),
     fmt: str = typer.Option("png", "--format", help="png or svg"),

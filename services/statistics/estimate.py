@@ -6,12 +6,13 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from .cell_model import METHOD as ROBUST, cell_model_documents, synergy_documents_of
 from .durations import compute_durations, duration_arrays
 from .rate import rate_documents
 from .records import InvalidResultError, ResultTable, load_results
 from .synergy import pair_counters, paper_regressions, synergy_documents, table_pairs
 
-METHODS = ("paper", "bayes", "rate")
+METHODS = ("paper", "bayes", "rate", ROBUST)
 
 
 @dataclass
@@ -19,9 +20,13 @@ class FitResult:
     task_durations: list[dict[str, Any]]
     task_synergies: list[dict[str, Any]]
     skipped: list[InvalidResultError] = field(default_factory=list)
+    cell_model: list[dict[str, Any]] | None = None  # method robust: one document per task
 
     def to_dict(self) -> dict[str, list[dict[str, Any]]]:
-        return {"task_durations": self.task_durations, "task_synergies": self.task_synergies}
+        out = {"task_durations": self.task_durations, "task_synergies": self.task_synergies}
+        if self.cell_model is not None:
+            out["cell_model"] = self.cell_model
+        return out
 
 
 def dhat_map(table: ResultTable, means: np.ndarray | None = None) -> dict[tuple[str, str], float]:
@@ -36,23 +41,26 @@ def fit(results: ResultTable | Iterable[dict[str, Any]], method: str = "paper", 
     """Durations and synergies of a batch of task results.
 
     method: "paper" (least squares as the authors), "bayes" (posterior mean/std under the
-    authors' prior) or "rate" (progress-rate model, relative to working alone).
-    outliers: IsolationForest on each regression's target (paper/bayes only).
+    authors' prior), "rate" (progress-rate model, relative to working alone) or "robust" (the
+    cell model: Bayesian rate model with a contamination likelihood, cell_model.py); with
+    "robust", task_synergies are the cell model's and `cell_model` holds its documents.
+    outliers: IsolationForest on each regression's target (paper, bayes) or on each execution's
+    work at the first fit (rate, robust), flagged rows dropped, then fitted again.
     Raises InvalidResultError for a bad record (unless skip_invalid) and ValueError for a bad
     option.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
-    if outliers and method == "rate":
-        raise ValueError("outlier removal is defined on the paper regression target; "
-                         "it is not available for method 'rate'")
     table = results if isinstance(results, ResultTable) else load_results(results, skip_invalid)
     arrays = duration_arrays(table)
     durations = compute_durations(table, arrays)
     pairs = table_pairs(table)
     counters = pair_counters(table, pairs)
+    if method == ROBUST:
+        model = cell_model_documents(table, pairs, counters, arrays, outliers=outliers, seed=seed)
+        return FitResult(durations, synergy_documents_of(model), list(table.skipped), model)
     if method == "rate":
-        synergies = rate_documents(table, pairs, counters)
+        synergies = rate_documents(table, pairs, counters, outliers=outliers, seed=seed)
     else:
         stats = paper_regressions(table, pairs, outliers=outliers, seed=seed)
         synergies = synergy_documents(stats, dhat_map(table, arrays["mean"]), counters, method=method, seed=seed,

@@ -36,7 +36,7 @@ from scipy import optimize, sparse
 
 from .records import ResultTable
 from .overlaps import OverlapPairs
-from .synergy import CounterKey
+from .synergy import CounterKey, outlier_mask
 
 PRIOR_SD_LOG = 3.0
 
@@ -45,14 +45,26 @@ class _Design:
     """Rows (successful executions of one task) with their idle time and active segments."""
 
     def __init__(self, idle: np.ndarray, seg_row: np.ndarray, seg_len: np.ndarray,
-                 incidence: sparse.csr_matrix, end_counts: np.ndarray):
+                 incidence: sparse.csr_matrix, end_seg: np.ndarray, rows: np.ndarray):
         self.idle = idle
         self.seg_row = seg_row
         self.seg_len = seg_len
         self.incidence = incidence
         self.incidence_t = incidence.T.tocsr()
-        self.end_counts = end_counts
+        self.end_seg = end_seg  # per row: the segment it ends in, -1 if it ends while the others are idle
+        self.rows = rows        # per row: its index in the result table
+        ends = end_seg[end_seg >= 0]
+        self.end_counts = np.asarray(incidence[ends].sum(axis=0)).ravel() if ends.size else np.zeros(incidence.shape[1])
         self.n = idle.shape[0]
+
+    def subset(self, keep: np.ndarray) -> "_Design":
+        """The design of the rows where `keep` is true (outlier removal)."""
+        new_row = np.cumsum(keep) - 1
+        seg_keep = keep[self.seg_row]
+        seg_new = np.cumsum(seg_keep) - 1
+        end_seg = np.where(self.end_seg >= 0, seg_new[np.maximum(self.end_seg, 0)], -1)[keep]
+        return _Design(self.idle[keep], new_row[self.seg_row[seg_keep]], self.seg_len[seg_keep],
+                       self.incidence[np.flatnonzero(seg_keep)], end_seg, self.rows[keep])
 
     def work(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = self.seg_len * np.exp(self.incidence @ theta)
@@ -134,7 +146,7 @@ def _designs(table: ResultTable, pairs: OverlapPairs
         inc_r: list[np.ndarray] = []
         inc_c: list[np.ndarray] = []
         inc_v: list[np.ndarray] = []
-        end_counts = np.zeros(p)
+        end_seg = np.full(rows.size, -1, dtype=np.int64)
         idle = dur.copy()
         # vectorised path: concurrent executions disjoint, one segment per overlap
         s_sel = sel[simple[np.searchsorted(rows, main[sel])]] if sel.size else sel
@@ -150,7 +162,7 @@ def _designs(table: ResultTable, pairs: OverlapPairs
             inc_c.append(cols)
             inc_v.append(np.ones(r.size))
             at_end = c_end[s_sel] >= table.t_end[main[s_sel]]
-            end_counts += np.bincount(cols[at_end], minlength=p)
+            end_seg[r[at_end]] = np.flatnonzero(at_end)
         n_seg = sum(x.size for x in seg_row)
         idle = np.maximum(idle, 0.0)
         # general path: split at every concurrent start/end (three or more agents)
@@ -167,14 +179,14 @@ def _designs(table: ResultTable, pairs: OverlapPairs
                 inc_c.append(np.array(active))
                 inc_v.append(np.ones(len(active)))
                 n_seg += 1
-            for c in last:
-                end_counts[c] += 1
+            if last:
+                end_seg[k] = n_seg - 1
         if p == 0 or n_seg == 0:
             continue
         sr, sl = np.concatenate(seg_row), np.concatenate(seg_len)
         inc = sparse.csr_matrix((np.concatenate(inc_v), (np.concatenate(inc_r), np.concatenate(inc_c))),
                                 shape=(n_seg, p))
-        out[t] = (col_codes, _Design(idle, sr, sl, inc, end_counts))
+        out[t] = (col_codes, _Design(idle, sr, sl, inc, end_seg, rows))
     return out
 
 
@@ -202,13 +214,18 @@ def _fit_design(design: _Design) -> tuple[np.ndarray, list[float | None]]:
     return theta, [float(s[c] * np.sqrt(diag[c])) if diag[c] > 0 else None for c in range(p)]
 
 
-def rate_documents(table: ResultTable, pairs: OverlapPairs,
-                   counters: dict[CounterKey, tuple[int, int]]) -> list[dict[str, Any]]:
+def rate_documents(table: ResultTable, pairs: OverlapPairs, counters: dict[CounterKey, tuple[int, int]], *,
+                   outliers: bool = False, seed: int = 0) -> list[dict[str, Any]]:
     """task_synergies documents of the rate method: s = how much agent_skill stretches
-    (relative to working alone) while concurrent_agent runs concurrent_skill."""
+    (relative to working alone) while concurrent_agent runs concurrent_skill. outliers: the rows
+    IsolationForest flags on their work W_e at the first fit are dropped, then it fits again."""
     docs = []
     for t, (col_codes, design) in _designs(table, pairs).items():
         theta, se = _fit_design(design)
+        if outliers and design.n > 2:
+            keep = outlier_mask(design.work(theta)[0], seed)
+            if 0 < keep.sum() < design.n:
+                theta, se = _fit_design(design.subset(keep))
         a, i = table.task_key(t)
         for k, c in enumerate(col_codes):
             b, j = table.task_key(c)

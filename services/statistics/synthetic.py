@@ -4,8 +4,11 @@ benchmarks).
 Each agent executes a random plan (a sequence of its tasks with random idle gaps). Task i of
 agent a needs work W_e ~ W_i·(1 + cv·N(0,1)); while other agents run tasks it progresses at rate
 Π_b 1/s[a,i,b,j_b] (1 while all others are idle). A failed execution (outcome 0) stops after a
-random 20–90 % of its work but still slows the others while it runs. The simulation is an
-event-driven loop vectorised over all recipes at once (one numpy step per event).
+random 20–90 % of its work but still slows the others while it runs. A gross outlier (a dropped
+part, a protective stop: `outlier_prob`) needs `outlier_factor` times its work. With more than two
+agents the rates multiply (`compose="multiply"`) or the slowdowns add up as the planner's law has
+it (`compose="add"`: rate = 1 - Σ (1 - 1/s), at least 0.05). The simulation is an event-driven loop
+vectorised over all recipes at once (one numpy step per event).
 """
 from __future__ import annotations
 
@@ -30,6 +33,9 @@ class SyntheticCell:
     gap_prob: float = 0.4
     gap_mean: float = 2.0
     fail_prob: float = 0.05
+    outlier_prob: float = 0.0
+    outlier_factor: tuple[float, float] = (3.0, 5.0)
+    compose: str = "multiply"
 
     def tasks(self, agent: str) -> list[str]:
         return list(self.work[agent])
@@ -129,6 +135,9 @@ def simulate(cell: SyntheticCell, n_recipes: int, plan_length: int = 8, seed: in
     work = base_work[np.arange(A)[None, :, None], plan] * noise
     failed = rng.random((R, A, L)) < cell.fail_prob
     work = np.where(failed, work * rng.uniform(0.2, 0.9, (R, A, L)), work)
+    if cell.outlier_prob:
+        gross = rng.random((R, A, L)) < cell.outlier_prob
+        work = np.where(gross, work * rng.uniform(*cell.outlier_factor, (R, A, L)), work)
 
     start = np.full((R, A, L), np.nan)
     end = np.full((R, A, L), np.nan)
@@ -146,7 +155,11 @@ def simulate(cell: SyntheticCell, n_recipes: int, plan_length: int = 8, seed: in
         for a in range(A):
             for b in range(A):
                 if b != a:
-                    speed[:, a] *= rate[a, current[:, a], b, current[:, b]]
+                    if cell.compose == "add":
+                        speed[:, a] -= 1.0 - rate[a, current[:, a], b, current[:, b]]
+                    else:
+                        speed[:, a] *= rate[a, current[:, a], b, current[:, b]]
+        speed = np.maximum(speed, 0.05)
         speed = np.where(phase == 1, speed, 1.0)
         tte = np.where(live, remaining / speed, np.inf)
         dt = tte.min(axis=1)

@@ -70,9 +70,14 @@ def test_outliers_off_by_default_and_deterministic(results):
     assert changed > len(on1) // 2
 
 
-def test_outliers_rejected_for_rate(results):
-    with pytest.raises(ValueError, match="outlier"):
-        fit(results, "rate", outliers=True)
+def test_rate_and_robust_take_outlier_removal(results):
+    # IsolationForest on each execution's work at a first fit, deterministic per seed; it changes the fit
+    for method in ("rate", "robust"):
+        off = fit(results, method).task_synergies
+        on = fit(results, method, outliers=True, seed=3).task_synergies
+        assert on == fit(results, method, outliers=True, seed=3).task_synergies
+        assert [d["synergy"] for d in on] != [d["synergy"] for d in off]
+        assert all(d["synergy"] > 0 for d in on)
 
 
 def test_unknown_method(results):

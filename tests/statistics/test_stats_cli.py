@@ -1,5 +1,6 @@
 """`hrc stats fit` / `hrc stats charts` through typer's CliRunner."""
 import json
+import re
 
 import pytest
 from typer.testing import CliRunner
@@ -111,10 +112,16 @@ def test_missing_file_and_bad_method(tmp_path):
     assert res.exit_code == 2
 
 
-def test_rate_with_outliers_refused(results_path):
-    res = runner.invoke(app, ["fit", str(results_path), "--method", "rate", "--outliers"])
-    assert res.exit_code == 2
-    assert "outlier" in res.stderr
+def test_every_method_takes_the_outlier_option(results_path):
+    for method in ("paper", "bayes", "rate", "robust"):
+        res = runner.invoke(app, ["fit", str(results_path), "--method", method, "--outliers"])
+        assert res.exit_code == 0, (method, res.stderr)
+        out = json.loads(res.stdout)
+        assert out["task_synergies"] and all(d["synergy"] is not None for d in out["task_synergies"])
+        assert ("cell_model" in out) == (method == "robust")
+    # the help says what the option does for each method and why robust needs none
+    help_text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", runner.invoke(app, ["fit", "--help"]).stdout).split())
+    assert "robust needs no such step" in help_text
 
 
 def test_charts_command(results_path, tmp_path):

@@ -57,7 +57,7 @@ def test_recompute_bayes_matches_the_published_values(stats):
     mae = np.mean([abs(syn[k]["synergy"] - pub[k]["dynamic_risk"]) for k in pub])
     assert mae <= 0.01, mae
     with pytest.raises(RemoteError) as exc:
-        bus.request(bus.key("statistics", "recompute"), {"method": "rate", "outliers": True})
+        bus.request(bus.key("statistics", "recompute"), {"method": "magic"})
     assert exc.value.code == "invalid"
 
 

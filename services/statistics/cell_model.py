@@ -1,0 +1,428 @@
+"""Method `robust`: the cell model, a Bayesian rate model with the planner's semantics.
+
+Law (the planner's). Task i of agent a needs work W_e (seconds of progress) per execution e: its
+duration when nobody else works. While other agents run tasks j it progresses at
+
+    ρ = max(MIN_RATE, Π_{(b, j) running} 1/s_ij)       (= 1/s_ij with one other agent)
+
+and at rate 1 while they are idle, so W_e = T_idle,e + Σ_seg len_seg · ρ_seg (segments split e at
+every concurrent start and end; rate.py builds them) and L_e = Σ_seg len_seg (1 - ρ_seg) is the time
+the others cost e. Failed executions of i are no rows (their work was cut short); failed executions
+of the others slowed i while they ran, so they count as concurrency. Idle gaps are the T_idle term.
+
+Noise: a contamination mixture (robust by itself, no threshold),
+
+    W_e - W_i ~ (1 - ε_i) N(0, v_e) + ε_i N(0, c_i² v_e),    v_e = σ_i² + ω_i² T_e²,
+
+σ_i the spread of one execution's work, T_e = Σ_seg len_seg the time e ran beside other agents' tasks
+and ω_i the spread that adds per such second (how long a protective stop lasts depends on how long
+the human stays near, a rate is an average), ε_i the share of gross outliers (a dropped part, a stop
+that has nothing to do with the pair: 3-5x the usual time) and c_i how much wider they are. A gross
+outlier is explained by the wide part at the price of log ε instead of pulling W_i and s. (The
+variance grows with T_e, not with the loss L_e: as a function of s it would let s buy variance for a
+task that is never seen alone; with the loss held at a first fit's, refits did not settle.)
+
+Likelihood of the observed end times (as in rate.py): the map from works to end times is
+triangular in time with dW_e/dt_end = ρ at e's end, so
+    log p = Σ_e log mix(W_e(θ) - W_i) + log ρ_end,e.
+
+Priors: log s ~ N(0, 0.5²) (the authors' LogNormal(0, 0.5)), log W_i ~ N(log median duration, 1),
+log(σ_i / W_i) ~ N(log 0.1, 1.5²), log ω_i ~ N(log 0.2, 1), ε_i ~ Beta(1, 19), log(c_i - 1) ~
+N(log 9, 1.5²). The prior keeps W_i and s determined for a task never seen alone (then only W_i·s
+is, and the posterior says so through their correlation).
+
+Posterior: MAP by L-BFGS with the analytic gradient, task by task (one L-BFGS over all tasks takes
+50x the iterations: one step length for all of them), then the Laplace approximation per task, for all
+tasks at once (their parameters are independent, so one central difference of the stacked gradient
+moves the k-th parameter of every task): the inverse Hessian in (θ = log 1/s, log W, log σ, log ω, logit ε, log(c - 1)). Its (log W, log s)
+block is stored, so a planner can sample W and s jointly. `synergy` is the posterior median
+exp(log s), `std_err` the posterior std of s (log-normal), `nominal` the median of W, `nominal_sd`
+its std. No sampling; a warm start from the last fit (`warm`) makes a refit after one new result
+take a few iterations.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import optimize, sparse
+from threadpoolctl import threadpool_limits
+
+from .rate import _Design, _designs
+from .records import ResultTable
+from .overlaps import OverlapPairs
+from .synergy import CounterKey, outlier_mask
+
+METHOD = "robust"
+MIN_RATE = 0.05              # the planner's floor on a task's progress rate (evaluator min_rate)
+PRIOR_LOG_S_SD = 0.5         # the authors' LogNormal(0, 0.5) on s
+PRIOR_LOG_W_SD = 1.0         # around the median observed duration
+PRIOR_LOG_CV = (math.log(0.1), 1.5)
+PRIOR_LOG_LOSS_CV = (math.log(0.2), 1.0)    # on log ω
+PRIOR_OUTLIER_SHARE = (1.0, 19.0)           # Beta on ε (mean 5 %)
+PRIOR_OUTLIER_SCALE = (math.log(9.0), 1.5)  # on κ = log(c - 1): the wide part ~10x the narrow one
+N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
+
+TaskKey = tuple[str, str]
+
+
+@dataclass
+class TaskFit:
+    """Posterior of one task: nominal duration, noise and the rates of its columns."""
+
+    columns: list[TaskKey]           # (agent, task) of the others, one per synergy
+    x: np.ndarray                    # MAP (θ_1..θ_p, log W, log σ, log ω, logit ε, κ): a warm start
+    local_cov: np.ndarray            # inverse Hessian over x
+    cov: np.ndarray                  # (1 + p, 1 + p) over (log W, log s_1..p)
+    rows: int
+    outliers: int                    # rows more likely in the wide part than in the narrow one
+
+    @property
+    def p(self) -> int:
+        return len(self.columns)
+
+    @property
+    def log_w(self) -> float:
+        return float(self.x[self.p])
+
+    @property
+    def log_s(self) -> np.ndarray:
+        return -self.x[:self.p]
+
+    @property
+    def synergy(self) -> np.ndarray:
+        return np.exp(self.log_s)
+
+    @property
+    def spread(self) -> float:
+        return math.exp(self.x[self.p + 1])
+
+    @property
+    def loss_cv(self) -> float:
+        return math.exp(self.x[self.p + 2])
+
+    @property
+    def outlier_share(self) -> float:
+        return 1.0 / (1.0 + math.exp(-self.x[self.p + 3]))
+
+    @property
+    def outlier_scale(self) -> float:
+        return 1.0 + math.exp(self.x[self.p + 4])
+
+    def synergy_sd(self) -> list[float | None]:
+        v = np.diag(self.cov)[1:]
+        return [float(np.sqrt(np.expm1(x)) * np.exp(ls + x / 2)) if np.isfinite(x) and x > 0 else None
+                for ls, x in zip(self.log_s, v)]
+
+    def nominal_sd(self) -> float | None:
+        v = self.cov[0, 0]
+        return float(np.sqrt(np.expm1(v)) * np.exp(self.log_w + v / 2)) if np.isfinite(v) and v > 0 else None
+
+
+class _Stack:
+    """The negative log posterior of every task at once. x = (θ of task 0, θ of task 1, …, then per
+    task log W, log σ, log ω, logit ε, κ as five vectors of length T); θ = log 1/s."""
+
+    def __init__(self, designs: list[_Design], medians: np.ndarray):
+        self.T = len(designs)
+        self.ps = np.array([d.incidence.shape[1] for d in designs], dtype=np.int64)
+        self.offsets = np.r_[0, np.cumsum(self.ps)[:-1]].astype(np.int64)
+        self.P = int(self.ps.sum())
+        rows = np.array([d.n for d in designs], dtype=np.int64)
+        row0 = np.r_[0, np.cumsum(rows)[:-1]]
+        segs = np.array([d.seg_row.size for d in designs], dtype=np.int64)
+        seg0 = np.r_[0, np.cumsum(segs)[:-1]]
+        self.n = int(rows.sum())
+        self.row_task = np.repeat(np.arange(self.T), rows)
+        self.idle = np.concatenate([d.idle for d in designs]) if designs else np.zeros(0)
+        self.seg_row = np.concatenate([d.seg_row + r0 for d, r0 in zip(designs, row0)]).astype(np.int64)
+        self.seg_len = np.concatenate([d.seg_len for d in designs])
+        self.incidence = sparse.block_diag([d.incidence for d in designs], format="csr") if self.P else \
+            sparse.csr_matrix((self.seg_row.size, 0))
+        self.incidence_t = self.incidence.T.tocsr()
+        end_seg = np.concatenate([np.where(d.end_seg >= 0, d.end_seg + s0, -1) for d, s0 in zip(designs, seg0)])
+        self.end_seg = end_seg[end_seg >= 0].astype(np.int64)
+        self.coupled = np.bincount(self.seg_row, weights=self.seg_len, minlength=self.n)
+        self.coupled2 = self.coupled * self.coupled
+        self.m0 = np.log(np.maximum(medians, 1e-6))
+        self._designs, self._medians = designs, medians
+        self.local = [np.r_[np.arange(o, o + p), self.P + t + self.T * np.arange(N_SCALARS)]
+                      for t, (o, p) in enumerate(zip(self.offsets, self.ps))]
+        self.row_slices = [slice(int(r0), int(r0 + r)) for r0, r in zip(row0, rows)]
+
+    def rates(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raw = np.exp(self.incidence @ theta)
+        free = raw > MIN_RATE
+        return np.where(free, raw, MIN_RATE), free
+
+    def work_and_loss(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """W_e and L_e of every row."""
+        if not self.P:
+            return self.idle, np.zeros(self.n)
+        rate, _ = self.rates(theta)
+        loss = np.bincount(self.seg_row, weights=self.seg_len * (1.0 - rate), minlength=self.n)
+        return self.idle + self.coupled - loss, loss
+
+    def _scalars(self, x: np.ndarray) -> np.ndarray:
+        return x[self.P:].reshape(N_SCALARS, self.T)
+
+    def _rows(self, x: np.ndarray):
+        mu, lam, log_om, a, kappa = (v[self.row_task] for v in self._scalars(x))
+        work, loss = self.work_and_loss(x[:self.P])
+        res = work - np.exp(mu)
+        v = np.exp(2 * lam) + np.exp(2 * log_om) * self.coupled2
+        log_c = np.logaddexp(0.0, kappa)
+        res2v = res * res / v
+        half_log_v = 0.5 * np.log(v)
+        l1 = -np.logaddexp(0.0, a) - half_log_v - 0.5 * res2v
+        l2 = -np.logaddexp(0.0, -a) - half_log_v - log_c - 0.5 * res2v * np.exp(-2 * log_c)
+        ll = np.logaddexp(l1, l2)
+        return res, v, np.exp(l1 - ll), ll, log_c
+
+    def narrow_share(self, x: np.ndarray) -> np.ndarray:
+        """Per row: the posterior probability that it belongs to the narrow part."""
+        return self._rows(x)[2]
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        P, T = self.P, self.T
+        theta = x[:P]
+        mu, lam, log_om, a, kappa = self._scalars(x)
+        res, v, gam, ll_rows, log_c = self._rows(x)
+        rt = self.row_task
+        eps = 1.0 / (1.0 + np.exp(-a))
+        ic2 = np.exp(-2 * log_c)
+        wide = 1.0 - gam
+        mix = gam + wide * ic2
+        res2v = res * res / v
+        d_res = -res / v * mix                       # d ll / d r_e
+        d_v = 0.5 / v * (res2v * mix - 1.0)          # d ll / d v_e
+        grad = np.zeros_like(x)
+        log_jac = 0.0
+        if P:
+            rate, free = self.rates(theta)
+            log_jac = float(np.log(rate[self.end_seg]).sum())
+            seg_w = d_res[self.seg_row] * self.seg_len * rate * free
+            ends = np.bincount(self.end_seg, weights=free[self.end_seg], minlength=seg_w.size)
+            grad[:P] = -(self.incidence_t @ (seg_w + ends))
+
+        def per_task(values: np.ndarray) -> np.ndarray:
+            return np.bincount(rt, weights=values, minlength=T)
+
+        g = grad[P:].reshape(N_SCALARS, T)  # a view: filling it fills grad
+        g[0] = np.exp(mu) * per_task(d_res)
+        g[1] = -per_task(d_v * 2.0 * np.exp(2 * lam[rt]))
+        g[2] = -per_task(d_v * 2.0 * np.exp(2 * log_om[rt]) * self.coupled2)
+        g[3] = -(per_task(wide) - per_task(np.ones_like(wide)) * eps)
+        g[4] = -per_task(wide * (res2v * ic2 - 1.0)) / (1.0 + np.exp(-kappa))
+        # priors
+        c0, sc = PRIOR_LOG_CV
+        o0, so = PRIOR_LOG_LOSS_CV
+        b1, b2 = PRIOR_OUTLIER_SHARE
+        k0, sk = PRIOR_OUTLIER_SCALE
+        dev_cv = lam - mu - c0
+        lp = -float(theta @ theta) / (2 * PRIOR_LOG_S_SD ** 2) - float(((mu - self.m0) ** 2).sum()) / (2 * PRIOR_LOG_W_SD ** 2) \
+            - float((dev_cv ** 2).sum()) / (2 * sc ** 2) - float(((log_om - o0) ** 2).sum()) / (2 * so ** 2) \
+            - float((b1 * np.logaddexp(0.0, -a) + b2 * np.logaddexp(0.0, a)).sum()) \
+            - float(((kappa - k0) ** 2).sum()) / (2 * sk ** 2)
+        grad[:P] += theta / PRIOR_LOG_S_SD ** 2
+        g[0] += (mu - self.m0) / PRIOR_LOG_W_SD ** 2 - dev_cv / sc ** 2
+        g[1] += dev_cv / sc ** 2
+        g[2] += (log_om - o0) / so ** 2
+        g[3] += -(b1 * (1.0 - eps) - b2 * eps)
+        g[4] += (kappa - k0) / sk ** 2
+        return -(float(ll_rows.sum()) + log_jac + lp), grad
+
+    def start(self, designs: list[_Design], warm: list[np.ndarray | None]) -> np.ndarray:
+        x = np.zeros(self.P + N_SCALARS * self.T)
+        for t, d in enumerate(designs):
+            if warm[t] is not None:
+                x[self.local[t]] = warm[t]
+                continue
+            # s = 1 (the prior's centre): least squares starts (rate.py) land in a degenerate mode
+            # (W -> 0, every s large) when three agents overlap
+            theta = np.zeros(int(self.ps[t]))
+            work = d.idle + np.bincount(d.seg_row, weights=d.seg_len, minlength=d.n)
+            med = float(np.median(work))
+            if not med > 0:
+                med = math.exp(self.m0[t])
+            mad = 1.4826 * float(np.median(np.abs(work - med)))
+            spread = mad if mad > 1e-3 * med else 0.1 * med
+            x[self.local[t]] = np.r_[theta, math.log(med), math.log(spread), PRIOR_LOG_LOSS_CV[0],
+                                     math.log(0.05 / 0.95), PRIOR_OUTLIER_SCALE[0]]
+        return x
+
+    def map(self, x0: np.ndarray, starts: int = 2) -> np.ndarray:
+        """MAP of every task, one L-BFGS per task on its own slice of the stack. The posterior can have
+        two modes where the law fits a pair badly (its strong slowdowns as the rate, or as outliers of
+        a weak one), so with starts=2 it also starts from the least-squares rates and keeps the better."""
+        x = x0.copy()
+        for t, idx in enumerate(self.local):
+            one = self.single(t)
+            begin = [x0[idx]]
+            if starts > 1 and self.ps[t]:
+                other = x0[idx].copy()
+                other[:self.ps[t]] = np.clip(self._designs[t].start(), math.log(1 / 20), math.log(5))
+                begin.append(other)
+            runs = [optimize.minimize(one, b, jac=True, method="L-BFGS-B",
+                                      options={"maxiter": 5000, "ftol": 1e-12, "gtol": 1e-6}) for b in begin]
+            x[idx] = min(runs, key=lambda r: r.fun).x
+        return x
+
+    def refine(self, x0: np.ndarray, hinv: list[np.ndarray]) -> np.ndarray:
+        """MAP from a warm start: BFGS per task, starting from the last fit's inverse Hessian (after a
+        few new results the posterior barely moves, so its curvature still holds: a few iterations)."""
+        x = x0.copy()
+        for t, idx in enumerate(self.local):
+            h = 0.5 * (hinv[t] + hinv[t].T)
+            x[idx] = optimize.minimize(self.single(t), x0[idx], jac=True, method="BFGS",
+                                       options={"hess_inv0": h, "gtol": 1e-6, "maxiter": 2000}).x
+        return x
+
+    def single(self, t: int) -> "_Stack":
+        """Task t alone (its parameters in local order)."""
+        return _Stack([self._designs[t]], self._medians[t:t + 1])
+
+    def laplace(self, x: np.ndarray) -> list[np.ndarray]:
+        """Per task: the covariance of its local parameters (inverse Hessian). The tasks are independent,
+        so one central difference moves the k-th parameter of every task at once."""
+        width = int(self.ps.max(initial=0)) + N_SCALARS
+        hess = [np.empty((idx.size, idx.size)) for idx in self.local]
+        for k in range(width):
+            dx = np.zeros_like(x)
+            steps = np.zeros(self.T)
+            for t, idx in enumerate(self.local):
+                if k < idx.size:
+                    steps[t] = 1e-5 * max(1.0, abs(x[idx[k]]))
+                    dx[idx[k]] = steps[t]
+            g_plus, g_minus = self(x + dx)[1], self(x - dx)[1]
+            for t, idx in enumerate(self.local):
+                if k < idx.size:
+                    hess[t][:, k] = (g_plus[idx] - g_minus[idx]) / (2 * steps[t])
+        out = []
+        for h in hess:
+            w, v = np.linalg.eigh(0.5 * (h + h.T))
+            # A flat direction (a column seen once, a task never alone) still has its prior's curvature;
+            # the guard only keeps rounding from making the covariance indefinite.
+            out.append((v / np.maximum(w, 1e-9 * max(1.0, float(w.max(initial=1.0))))) @ v.T)
+        return out
+
+
+def _alone_design(durations: np.ndarray, rows: np.ndarray) -> _Design:
+    """A task no execution of which overlapped another agent's: its work is its duration."""
+    empty = np.zeros(0, dtype=np.int64)
+    return _Design(durations.astype(np.float64), empty, np.zeros(0), sparse.csr_matrix((0, 0)),
+                   np.full(durations.size, -1, dtype=np.int64), rows)
+
+
+def fit_tasks(table: ResultTable, pairs: OverlapPairs, *, outliers: bool = False, seed: int = 0,
+              warm: dict[TaskKey, TaskFit] | None = None) -> dict[int, TaskFit]:
+    """The posterior of every task with at least one successful execution, by task code.
+    outliers: drop the rows IsolationForest flags on the work at the first fit, then fit again (as the
+    paper does on its target; the mixture needs no such step, it is there for comparison).
+    warm: the last fit's tasks, to start from (same columns only)."""
+    # L-BFGS works on small vectors: BLAS threads only cost here (measured: 8x slower on a loaded
+    # 2-core machine with OpenBLAS's default threads).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_tasks(table, pairs, outliers, seed, warm or {})
+
+
+def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: int,
+               warm: dict[TaskKey, TaskFit]) -> dict[int, TaskFit]:
+    by_task = _designs(table, pairs)
+    ok = table.success
+    codes = np.unique(table.task[ok]).tolist()
+    if not codes:
+        return {}
+    columns, designs, medians, starts = [], [], [], []
+    for t in codes:
+        rows = np.flatnonzero(ok & (table.task == t))
+        dur = table.t_end[rows] - table.t_start[rows]
+        col_codes, design = by_task.get(t, ([], _alone_design(dur, rows)))
+        cols = [table.task_key(c) for c in col_codes]
+        prev = warm.get(table.task_key(t))
+        columns.append(cols)
+        designs.append(design)
+        medians.append(float(np.median(dur)))
+        starts.append(prev.x if prev is not None and prev.columns == cols else None)
+    medians = np.array(medians)
+    stack = _Stack(designs, medians)
+    x0 = stack.start(designs, starts)
+    if not outliers and all(st is not None for st in starts):
+        x = stack.refine(x0, [warm[table.task_key(t)].local_cov for t in codes])
+    else:
+        x = stack.map(x0)
+    if outliers:
+        work = stack.work_and_loss(x[:stack.P])[0]
+        for t, d in enumerate(designs):
+            if d.n > 2:
+                keep = outlier_mask(work[stack.row_slices[t]], seed)
+                if 0 < keep.sum() < d.n:
+                    designs[t] = d.subset(keep)
+        previous = [x[idx] for idx in stack.local]
+        stack = _Stack(designs, medians)
+        x = stack.map(stack.start(designs, previous))
+    covs = stack.laplace(x)
+    narrow = stack.narrow_share(x)
+    out: dict[int, TaskFit] = {}
+    for t, code in enumerate(codes):
+        p = int(stack.ps[t])
+        trans = np.zeros((1 + p, p + N_SCALARS))   # (log W, log s) from the local parameters
+        trans[0, p] = 1.0
+        trans[1:, :p] = -np.eye(p)
+        out[code] = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
+                            cov=trans @ covs[t] @ trans.T,
+                            rows=designs[t].n, outliers=int((narrow[stack.row_slices[t]] < 0.5).sum()))
+    return out
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict[CounterKey, tuple[int, int]],
+                         durations: dict[str, np.ndarray], *, outliers: bool = False, seed: int = 0,
+                         fits: dict[int, TaskFit] | None = None) -> list[dict[str, Any]]:
+    """One `cell_model` document per (agent, task): schemas/cell_model.schema.json (fits: fit_tasks'
+    answer, if already computed)."""
+    if fits is None:
+        fits = fit_tasks(table, pairs, outliers=outliers, seed=seed)
+    docs = []
+    for t in range(len(table.task_name)):
+        a, i = table.task_key(t)
+        doc: dict[str, Any] = {"agent": a, "name": i, "method": METHOD, "counter": int(durations["counter"][t]),
+                               "successes": int(durations["successes"][t])}
+        tf = fits.get(t)
+        if tf is None:
+            doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
+                       outlier_scale=None, rows=0, outliers=0, synergies=[], posterior=None)
+            docs.append(doc)
+            continue
+        sd = tf.synergy_sd()
+        syn = []
+        for k, (b, j) in enumerate(tf.columns):
+            count, both_ok = counters.get((a, i, b, j), (0, 0))
+            syn.append({"concurrent_agent": b, "concurrent_skill": j, "synergy": float(tf.synergy[k]),
+                        "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(tf.cov[k + 1, k + 1], 0.0))),
+                        "counter": count, "success_rate": both_ok / count if count else None})
+        doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
+                   loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale, rows=tf.rows,
+                   outliers=tf.outliers, synergies=syn,
+                   posterior={"mean": [tf.log_w, *map(float, tf.log_s)],
+                              "cov": [[float(v) for v in row] for row in tf.cov]})
+        docs.append(doc)
+    docs.sort(key=lambda d: (d["agent"], d["name"]))
+    return docs
+
+
+def synergy_documents_of(cell_model: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The cell model's synergies in the task_synergies shape (for the matrix, charts, `fit`)."""
+    out = []
+    for d in cell_model:
+        for s in d["synergies"]:
+            out.append({"agent": d["agent"], "agent_skill": d["name"], "concurrent_agent": s["concurrent_agent"],
+                        "concurrent_skill": s["concurrent_skill"], "synergy": s["synergy"], "std_err": s["std_err"],
+                        "counter": s["counter"], "success_rate": s["success_rate"]})
+    out.sort(key=lambda d: (d["agent"], d["concurrent_agent"], d["agent_skill"], d["concurrent_skill"]))
+    return out

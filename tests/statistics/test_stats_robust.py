@@ -1,0 +1,120 @@
+"""Method robust (the cell model): planted rate-process factors recovered on dirty data, a posterior
+for each, documents that follow schemas/cell_model.schema.json, a warm refit equal to a cold one."""
+import time
+
+import numpy as np
+import pytest
+
+from services.runtime import schemas
+from services.statistics import fit, random_cell, simulate
+from services.statistics.cell_model import fit_tasks
+from services.statistics.synergy import table_pairs
+
+
+def held_out_cell(seed: int, outliers: float, n_agents: int = 2, compose: str = "multiply"):
+    """Another cell's names, 2 % failures, 25 % idle gaps, `outliers` of executions 3-5x longer,
+    three and four tasks per agent, slowdowns 0.8-2.5 (the issue's dirty data)."""
+    names = ["welder", "fitter", "agv"][:n_agents]
+    return random_cell(seed=seed, n_agents=n_agents, n_tasks=[3, 4, 3][:n_agents], s_range=(0.8, 2.5), agents=names,
+                       work_cv=0.05, fail_prob=0.02, gap_prob=0.25, outlier_prob=outliers, outlier_factor=(3.0, 5.0),
+                       compose=compose)
+
+
+def relative_errors(cell, docs) -> dict[tuple, float]:
+    return {(d["agent"], d["agent_skill"], d["concurrent_agent"], d["concurrent_skill"]):
+            d["synergy"] / cell.slowdown[(d["agent"], d["agent_skill"], d["concurrent_agent"], d["concurrent_skill"])] - 1
+            for d in docs}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_robust_recovers_the_planted_factors_despite_gross_outliers(seed):
+    dirty = held_out_cell(seed, outliers=0.02)
+    sim = simulate(dirty, 300, plan_length=8, seed=seed + 100)
+    assert (~sim.success).mean() > 0.01
+    table = sim.table()
+    robust = relative_errors(dirty, fit(table, "robust").task_synergies)
+    rate = relative_errors(dirty, fit(table, "rate").task_synergies)
+    assert set(robust) == set(dirty.slowdown)
+    worst, worst_rate = max(map(abs, robust.values())), max(map(abs, rate.values()))
+    clean = held_out_cell(seed, outliers=0.0)
+    clean_errors = relative_errors(clean, fit(simulate(clean, 300, plan_length=8, seed=seed + 100).table(),
+                                              "robust").task_synergies)
+    worst_clean = max(map(abs, clean_errors.values()))
+    print(f"seed {seed}: robust worst {worst:.4f} with 2 % gross outliers ({worst_clean:.4f} without); "
+          f"plain rate worst {worst_rate:.4f}")
+    assert worst < 0.10
+    assert worst_clean < 0.03
+    assert worst_rate > 2 * worst  # the plain likelihood is pulled by the outliers
+
+
+def test_robust_with_three_agents():
+    cell = held_out_cell(5, outliers=0.02, n_agents=3, compose="multiply")
+    sim = simulate(cell, 300, plan_length=8, seed=6)
+    errors = relative_errors(cell, fit(sim.table(), "robust").task_synergies)
+    assert set(errors) == set(cell.slowdown)
+    assert max(map(abs, errors.values())) < 0.10
+
+
+def test_documents_carry_nominal_spread_and_posterior():
+    cell = held_out_cell(2, outliers=0.02)
+    sim = simulate(cell, 200, plan_length=8, seed=3)
+    res = fit(sim.table(), "robust")
+    assert len(res.cell_model) == sum(len(t) for t in cell.work.values())
+    for d in res.cell_model:
+        schemas.validate("cell_model", {**d, "results": len(sim), "updated": time.time()})
+        assert d["nominal"] == pytest.approx(cell.work[d["agent"]][d["name"]], rel=0.03)
+        assert d["nominal_sd"] > 0 and d["spread"] > 0 and 0 < d["outlier_share"] < 0.2
+        cov = np.array(d["posterior"]["cov"])
+        assert cov.shape == (1 + len(d["synergies"]),) * 2
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+        assert np.exp(d["posterior"]["mean"][0]) == pytest.approx(d["nominal"])
+        for s, log_s in zip(d["synergies"], d["posterior"]["mean"][1:]):
+            assert s["synergy"] == pytest.approx(np.exp(log_s)) and s["std_err"] > 0 and s["counter"] > 0
+    # the gross outliers are the ones the wide part took
+    assert sum(d["outliers"] for d in res.cell_model) > 0
+    # task_synergies in the authors' shape, the same values
+    by_key = {(d["agent"], d["name"]): d for d in res.cell_model}
+    for s in res.task_synergies:
+        inner = [x for x in by_key[(s["agent"], s["agent_skill"])]["synergies"]
+                 if (x["concurrent_agent"], x["concurrent_skill"]) == (s["concurrent_agent"], s["concurrent_skill"])]
+        assert inner[0]["synergy"] == s["synergy"]
+
+
+def test_a_task_never_seen_alone_is_known_by_its_product():
+    """Without idle time of the other agent W and s trade off; the posterior says so by their correlation
+    (negative between log W and log s) instead of claiming either."""
+    cell = random_cell(seed=4, n_agents=2, n_tasks=3, gap_prob=0.0, fail_prob=0.0)
+    sim = simulate(cell, 150, plan_length=8, seed=5)
+    docs = fit(sim.table(), "robust").cell_model
+    correlations = []
+    for d in docs:
+        cov = np.array(d["posterior"]["cov"])
+        sd = np.sqrt(np.diag(cov))
+        correlations += list((cov[0, 1:] / (sd[0] * sd[1:])))
+    assert np.mean(correlations) < -0.2
+
+
+def test_warm_refit_after_new_results_equals_a_cold_fit():
+    cell = held_out_cell(3, outliers=0.02)
+    sim = simulate(cell, 120, plan_length=8, seed=4)
+    docs = sim.documents()
+    from services.statistics import load_results
+
+    first = load_results(docs[:-5])
+    warm = {first.task_key(c): f for c, f in fit_tasks(first, table_pairs(first)).items()}
+    table = load_results(docs)
+    refit = fit_tasks(table, table_pairs(table), warm=warm)
+    cold = fit_tasks(table, table_pairs(table))
+    assert refit.keys() == cold.keys()
+    for code in cold:
+        np.testing.assert_allclose(refit[code].synergy, cold[code].synergy, rtol=2e-3)
+        assert refit[code].log_w == pytest.approx(cold[code].log_w, abs=2e-3)
+        np.testing.assert_allclose(refit[code].cov, cold[code].cov, rtol=0.05, atol=1e-6)
+
+
+def test_robust_on_the_authors_data(results):
+    res = fit(results, "robust")
+    assert len(res.task_synergies) == 32 and all(d["synergy"] > 0 for d in res.task_synergies)
+    assert {d["name"] for d in res.cell_model} == {d["name"] for d in res.task_durations}
+    # the authors' durations collection is the paper's, whatever the synergy method
+    assert res.task_durations == fit(results, "paper").task_durations
