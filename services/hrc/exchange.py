@@ -13,6 +13,7 @@ COLLECTION_SCHEMAS = {
     st.TASK_RESULTS: "task_result",
     st.TASK_DURATIONS: "task_duration",
     st.TASK_SYNERGIES: "task_synergy",
+    st.CELL_MODEL: "cell_model",
     st.PLANS: "plan",
     st.PLAN_RUNS: "plan_run",
 }
@@ -38,7 +39,7 @@ def normalise(collection: str, doc: dict[str, Any]) -> dict[str, Any]:
     if collection == st.TASK_SYNERGIES and "dynamic_risk" in doc:
         doc.setdefault("synergy", doc["dynamic_risk"])
         del doc["dynamic_risk"]
-    if collection in (st.TASK_DURATIONS, st.TASK_SYNERGIES):
+    if collection in (st.TASK_DURATIONS, st.TASK_SYNERGIES, st.CELL_MODEL):
         doc.pop("_id", None)
     return doc
 

@@ -230,7 +230,7 @@ def experiment_learn(
     seed: int = typer.Option(0, help="seed of the random plans"),
     out: Path = typer.Option(Path("out/experiment"), help="folder for collections, charts and report.md"),
     serve: bool = typer.Option(True, "--serve/--exit", help="keep the REST API and the HMI serving afterwards"),
-    method: str = typer.Option("paper", help="statistics method: paper, bayes or rate"),
+    method: str = typer.Option("paper", help="statistics method: paper, bayes, rate or robust"),
 ) -> None:
     """Run random ETFA plans in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
@@ -239,8 +239,8 @@ def experiment_learn(
 
     from . import experiment as exp
 
-    if method not in ("paper", "bayes", "rate"):
-        fail(f"unknown method {method!r}; expected paper, bayes or rate")
+    if method not in ("paper", "bayes", "rate", "robust"):
+        fail(f"unknown method {method!r}; expected paper, bayes, rate or robust")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
         with Bus(cfg, "experiment") as bus, Store(cfg) as store:

@@ -161,10 +161,14 @@ class CellModel:
                               "concurrent_skill": s.get("concurrent_skill"), "synergy": s.get("synergy")} for s in syn]
             post = doc.get("posterior")
             if isinstance(post, Mapping):
-                mean = np.asarray(post.get("mean"), dtype=float)
-                cov = np.asarray(post.get("cov"), dtype=float)
-                if mean.shape != (len(syn) + 1,) or cov.shape != (mean.size, mean.size) or not np.isfinite(cov).all():
+                try:
+                    mean = np.asarray(post.get("mean"), dtype=float)
+                    cov = np.asarray(post.get("cov"), dtype=float)
+                except (TypeError, ValueError):
+                    raise PlanningError(f"cell model ({agent}, {name}): posterior mean and cov must be numbers") from None
+                if mean.shape != (len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
                     raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
+                cov = cov.reshape(mean.size, mean.size)
                 posterior[(agent, name)] = TaskPosterior(
                     columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),

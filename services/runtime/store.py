@@ -21,6 +21,7 @@ TASK_PROPERTIES = "task_properties"
 TASK_RESULTS = "task_results"
 TASK_DURATIONS = "task_durations"
 TASK_SYNERGIES = "task_synergies"
+CELL_MODEL = "cell_model"
 PLANS = "plans"
 PLAN_RUNS = "plan_runs"
 
@@ -30,6 +31,7 @@ NATURAL_KEYS: dict[str, tuple[str, ...]] = {
     TASK_RESULTS: ("idempotency_key",),
     TASK_DURATIONS: ("agent", "name"),
     TASK_SYNERGIES: ("agent", "agent_skill", "concurrent_agent", "concurrent_skill"),
+    CELL_MODEL: ("agent", "name"),
     PLANS: ("plan_id",),
     PLAN_RUNS: ("recipe",),
 }

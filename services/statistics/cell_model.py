@@ -409,8 +409,8 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale, rows=tf.rows,
                    outliers=tf.outliers, synergies=syn,
-                   posterior={"mean": [tf.log_w, *map(float, tf.log_s)],
-                              "cov": [[float(v) for v in row] for row in tf.cov]})
+                   # cov row-major and flat: FerretDB stores no nested arrays
+                   posterior={"mean": [tf.log_w, *map(float, tf.log_s)], "cov": [float(v) for v in tf.cov.ravel()]})
         docs.append(doc)
     docs.sort(key=lambda d: (d["agent"], d["name"]))
     return docs

@@ -6,10 +6,12 @@ from services.runtime.config import RuntimeConfig
 
 
 class StatisticsConfig(RuntimeConfig):
-    statistics_method: str = Field("paper", pattern="^(paper|bayes|rate)$",
+    statistics_method: str = Field("paper", pattern="^(paper|bayes|rate|robust)$",
                                    description="method kept current as results arrive (a recompute request changes it)")
     statistics_outliers: bool = False
     statistics_write_interval: float = Field(0.5, ge=0, description="s over which collection writes are coalesced")
     statistics_reconcile: float = Field(30.0, ge=0, description="s between checks that every stored result was "
                                                                "counted (announcements lost in a router outage)")
     statistics_schedule: float = Field(0.0, ge=0, description="s between full recomputes from the store (0: off)")
+    statistics_cell_model: bool = Field(True, description="keep the cell model (method robust, collection "
+                                                          "cell_model) current from every stored result")

@@ -4,6 +4,10 @@ stored (incremental normal equations), recomputes on request, and renders charts
 Results arrive on hrc/<cell>/results/stored; a result is counted once by its idempotency key.
 Incremental updates serve `paper` and `bayes` without outlier removal; for `rate` or with
 outlier removal each change triggers a (coalesced) batch refit from the store instead.
+
+The cell model (method robust, collection `cell_model`, what the planner plans with) is refitted
+after every coalesced change from the results held in memory, warm-started from the last fit, and
+only the tasks whose document changed are written.
 """
 from __future__ import annotations
 
@@ -18,7 +22,10 @@ from services.runtime import clock
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
 
-from . import IncrementalFit, InvalidResultError, fit
+from . import IncrementalFit, InvalidResultError, ResultTable, fit
+from .cell_model import METHOD as ROBUST, cell_model_documents, fit_tasks, synergy_documents_of
+from .durations import duration_arrays
+from .synergy import pair_counters, table_pairs
 
 log = logging.getLogger("statistics")
 
@@ -28,6 +35,13 @@ RESULT_FIELDS = {"_id": 1, "idempotency_key": 1, "name": 1, "agent": 1, "outcome
                  "t_end": 1}
 
 
+COLUMNS = ("agent", "name", "recipe", "t_start", "t_end", "outcome")
+
+
+def _empty_columns() -> dict[str, list]:
+    return {k: [] for k in COLUMNS}
+
+
 class StatisticsService:
     def __init__(self, cfg, bus: Bus, store: st.Store):
         self.cfg, self.bus, self.store = cfg, bus, store
@@ -35,8 +49,11 @@ class StatisticsService:
         self._lock = threading.RLock()
         self._inc = IncrementalFit()
         self._seen: set[str] = set()
+        self._columns: dict[str, list] = _empty_columns()  # every counted result, for the cell model
+        self._model_fits: dict = {}  # (agent, task) -> the last cell-model fit (warm start)
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
         self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
+        self._write_lock = threading.Lock()  # the writer loop and a recompute request both write
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)
@@ -82,17 +99,17 @@ class StatisticsService:
             with self._lock:
                 self._during_rebuild = None
             raise
-        inc, seen = IncrementalFit(), set()
+        inc, seen, columns = IncrementalFit(), set(), _empty_columns()
         for d in docs:
-            self._add(inc, seen, d)
+            self._add(inc, seen, d, columns)
         with self._lock:
             for d in self._during_rebuild:
-                self._add(inc, seen, d)
-            self._inc, self._seen, self._during_rebuild = inc, seen, None
+                self._add(inc, seen, d, columns)
+            self._inc, self._seen, self._columns, self._during_rebuild = inc, seen, columns, None
         self._dirty.set()
         return len(seen)
 
-    def _add(self, inc: IncrementalFit, seen: set[str], doc: dict[str, Any]) -> bool:
+    def _add(self, inc: IncrementalFit, seen: set[str], doc: dict[str, Any], columns: dict[str, list]) -> bool:
         key = doc.get("idempotency_key") or str(doc.get("_id"))
         if key in seen:
             return False
@@ -102,6 +119,8 @@ class StatisticsService:
             log.warning("result skipped", extra={"key": key, "reason": exc.reason})
             return False
         seen.add(key)
+        for k in COLUMNS:
+            columns[k].append(doc[k])
         return True
 
     def on_result(self, doc: dict[str, Any]) -> None:
@@ -109,12 +128,33 @@ class StatisticsService:
             if self._during_rebuild is not None:
                 self._during_rebuild.append(doc)
                 return
-            if not self._add(self._inc, self._seen, doc):
+            if not self._add(self._inc, self._seen, doc, self._columns):
                 return
         self._dirty.set()
 
     # -- writing the collections ----------------------------------------------------------
-    def _compute(self) -> tuple[list[dict], list[dict], int]:
+    def _cell_model(self) -> list[dict[str, Any]] | None:
+        """The cell model of every result counted so far (warm-started from the last fit)."""
+        with self._lock:
+            cols = {k: list(v) for k, v in self._columns.items()}
+            n = len(self._seen)
+        if not n or not (self.cfg.statistics_cell_model or self.method == ROBUST):
+            return None
+        table = ResultTable.from_arrays(cols["agent"], cols["name"], cols["recipe"], cols["t_start"], cols["t_end"],
+                                        [bool(x) for x in cols["outcome"]])
+        pairs = table_pairs(table)
+        outliers = self.outliers and self.method == ROBUST
+        fits = fit_tasks(table, pairs, outliers=outliers, warm=self._model_fits)
+        self._model_fits = {table.task_key(c): f for c, f in fits.items()}
+        docs = cell_model_documents(table, pairs, pair_counters(table, pairs), duration_arrays(table),
+                                    outliers=outliers, fits=fits)
+        now = clock.now()
+        return [{**d, "results": n, "updated": now} for d in docs]
+
+    def _compute(self, model: list[dict[str, Any]] | None) -> tuple[list[dict], list[dict], int]:
+        if self.method == ROBUST and model is not None:
+            with self._lock:
+                return self._inc.durations(), synergy_documents_of(model), len(self._seen)
         if self.incremental:
             with self._lock:
                 return self._inc.durations(), self._inc.synergies(self.method), len(self._seen)
@@ -123,18 +163,29 @@ class StatisticsService:
         return res.task_durations, res.task_synergies, len(docs)
 
     def _write(self) -> dict[str, Any]:
+        with self._write_lock:
+            return self._write_locked()
+
+    def _write_locked(self) -> dict[str, Any]:
         t0 = time.perf_counter()
-        durations, synergies, n = self._compute()
+        model = self._cell_model()
+        durations, synergies, n = self._compute(model)
+        written = [(st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)]
+        if model is not None:
+            written.append((st.CELL_MODEL, model))
         try:
-            for coll, docs in ((st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)):
+            for coll, docs in written:
                 self._written[coll] = self.store.replace_all(coll, docs, previous=self._written.get(coll))
         except st.StoreUnavailable:
             self._written.clear()  # unknown what reached the store: compare with it in full next time
             raise
         self.bus.publish(self.bus.key("statistics", "updated"), {"method": self.method, "results": n, "t": clock.now()},
                          "statistics_updated")
-        return {"method": self.method, "outliers": self.outliers, "results": n, "durations": len(durations),
-                "synergies": len(synergies), "elapsed": round(time.perf_counter() - t0, 4)}
+        reply = {"method": self.method, "outliers": self.outliers, "results": n, "durations": len(durations),
+                 "synergies": len(synergies), "elapsed": round(time.perf_counter() - t0, 4)}
+        if model is not None:
+            reply["cell_model"] = len(model)
+        return reply
 
     def _write_loop(self) -> None:
         last_full = last_check = time.monotonic()
@@ -187,8 +238,6 @@ class StatisticsService:
     # -- queries -----------------------------------------------------------------------------
     def recompute(self, req: dict[str, Any]) -> dict[str, Any]:
         method, outliers = req.get("method", "paper"), req.get("outliers", False)
-        if method == "rate" and outliers:
-            raise RequestError("invalid", "outlier removal is defined for paper and bayes, not rate")
         try:
             self.rebuild()
             with self._lock:

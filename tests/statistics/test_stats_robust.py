@@ -64,8 +64,8 @@ def test_documents_carry_nominal_spread_and_posterior():
         schemas.validate("cell_model", {**d, "results": len(sim), "updated": time.time()})
         assert d["nominal"] == pytest.approx(cell.work[d["agent"]][d["name"]], rel=0.03)
         assert d["nominal_sd"] > 0 and d["spread"] > 0 and 0 < d["outlier_share"] < 0.2
-        cov = np.array(d["posterior"]["cov"])
-        assert cov.shape == (1 + len(d["synergies"]),) * 2
+        n = 1 + len(d["synergies"])
+        cov = np.array(d["posterior"]["cov"]).reshape(n, n)
         assert np.all(np.linalg.eigvalsh(cov) > 0)
         assert np.exp(d["posterior"]["mean"][0]) == pytest.approx(d["nominal"])
         for s, log_s in zip(d["synergies"], d["posterior"]["mean"][1:]):
@@ -88,7 +88,8 @@ def test_a_task_never_seen_alone_is_known_by_its_product():
     docs = fit(sim.table(), "robust").cell_model
     correlations = []
     for d in docs:
-        cov = np.array(d["posterior"]["cov"])
+        n = 1 + len(d["synergies"])
+        cov = np.array(d["posterior"]["cov"]).reshape(n, n)
         sd = np.sqrt(np.diag(cov))
         correlations += list((cov[0, 1:] / (sd[0] * sd[1:])))
     assert np.mean(correlations) < -0.2

@@ -92,3 +92,39 @@ def test_charts_and_bad_chart_requests(stats):
         with pytest.raises(RemoteError) as exc:
             bus.request(bus.key("statistics", "chart"), req, timeout=30)
         assert exc.value.code == code, req
+
+
+def test_cell_model_kept_current_from_every_stored_result(stats):
+    """The cell model (collection cell_model) is written at start from the stored results, equals an
+    offline fit of them, and reflects a new result; the authors' collections keep the paper's values."""
+    from services.runtime import schemas
+    from services.statistics import fit
+
+    bus, store = stats
+    results_docs = extjson.read_documents(SAFETY_AREAS / "task_results.json")
+    wait_until(lambda: store.count("cell_model") == 8, 30, what="cell model written at start")
+    stored = by_key(store.find("cell_model"), "agent", "name")
+    offline = by_key(fit(results_docs, "robust").cell_model, "agent", "name")
+    assert stored.keys() == offline.keys()
+    for k, d in stored.items():
+        schemas.validate("cell_model", {f: v for f, v in d.items() if f != "_id"})
+        assert d["results"] == 1224
+        assert d["nominal"] == pytest.approx(offline[k]["nominal"], rel=1e-3)
+        for a, b in zip(d["synergies"], offline[k]["synergies"]):
+            assert (a["concurrent_agent"], a["concurrent_skill"]) == (b["concurrent_agent"], b["concurrent_skill"])
+            assert a["synergy"] == pytest.approx(b["synergy"], rel=1e-3)
+    # task_synergies stay the paper method's (the service's default), not the cell model's
+    keys = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")
+    paper = by_key(fit(results_docs, "paper").task_synergies, *keys)
+    for k, d in by_key(store.find("task_synergies"), *keys).items():
+        assert d["synergy"] == pytest.approx(paper[k]["synergy"], rel=1e-7)
+    result = {"name": "place_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "model-run",
+              "t_start": 2e9, "t_end": 2e9 + 4.9, "idempotency_key": "model-run/a/0", "cell": store.cfg.cell}
+    assert store.insert_results([result])[0]
+    bus.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
+
+    def counted():
+        d = by_key(store.find("cell_model"), "agent", "name")[("human_right_arm", "place_white_box")]
+        return d if d["results"] == 1225 else None
+    d = wait_until(counted, 15, what="cell model refitted after the new result")
+    assert d["counter"] == stored[("human_right_arm", "place_white_box")]["counter"] + 1
