@@ -18,7 +18,7 @@ from services.runtime import bus as busmod
 from services.runtime import schemas
 from services.runtime import store as st
 from services.runtime.extjson import to_plain
-from services.runtime.synergy_matrix import synergy_matrix
+from services.runtime.synergy_matrix import cell_model_synergies, synergy_matrix
 
 from .config import ApiConfig
 
@@ -40,8 +40,9 @@ class SynergyCache:
     request does not scale. After `ttl` (an announcement may be lost) the copy is refreshed in
     the background while requests keep getting the previous one, so no request waits for it."""
 
-    def __init__(self, store: st.Store, ttl: float):
-        self.store, self.ttl = store, ttl
+    def __init__(self, store: st.Store, ttl: float, collection: str = st.TASK_SYNERGIES,
+                 sort: tuple[str, ...] = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")):
+        self.store, self.ttl, self.collection, self.sort = store, ttl, collection, [(k, 1) for k in sort]
         self._docs: dict[str, tuple[float, list[dict[str, Any]]]] = {}
         self._refreshing: set[str] = set()
         self._lock = threading.Lock()
@@ -49,8 +50,7 @@ class SynergyCache:
 
     def _load(self, cell: str) -> list[dict[str, Any]]:
         t = time.monotonic()
-        docs = self.store.find(st.TASK_SYNERGIES, cell=cell,
-                               sort=[("agent", 1), ("agent_skill", 1), ("concurrent_agent", 1), ("concurrent_skill", 1)])
+        docs = self.store.find(self.collection, cell=cell, sort=self.sort)
         with self._lock:
             self._docs[cell] = (t, docs)
             self._refreshing.discard(cell)
@@ -85,6 +85,7 @@ class SynergyCache:
 def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     store = st.Store(cfg)
     synergy_cache = SynergyCache(store, cfg.api_cache_ttl)
+    model_cache = SynergyCache(store, cfg.api_cache_ttl, st.CELL_MODEL, ("agent", "name"))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -96,8 +97,11 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
         bus = busmod.Bus(cfg, "api", wait=30.0) if with_bus else None
         app.state.bus = bus
         if bus:
-            bus.subscribe("hrc/*/statistics/updated", "statistics_updated",
-                          lambda key, msg: synergy_cache.invalidate(key.split("/")[1]))
+            def updated(key: str, msg: dict[str, Any]) -> None:
+                synergy_cache.invalidate(key.split("/")[1])
+                model_cache.invalidate(key.split("/")[1])
+
+            bus.subscribe("hrc/*/statistics/updated", "statistics_updated", updated)
             bus.declare_alive()
         log.info("ready", extra={"port": cfg.api_port, "cell": cfg.cell})
         try:
@@ -254,15 +258,40 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     @app.get("/synergy-matrix", tags=["statistics"])
     def get_synergy_matrix(agent: str = Query(..., min_length=1, max_length=128),
                            concurrent_agent: str = Query(..., min_length=1, max_length=128),
-                           cell: Optional[str] = Cell()) -> dict[str, Any]:
+                           cell: Optional[str] = Cell(),
+                           method: Literal["paper", "robust"] = Query(
+                               "paper", description="paper: task_synergies (the authors' method, s relative to the "
+                                                    "task's mean over all contexts); robust: the cell model (s "
+                                                    "relative to working alone, what the planner uses)")) -> dict[str, Any]:
         """How much each task of `agent` (rows) stretches while `concurrent_agent` does each of
         its tasks (cols); null where the pair was never seen together."""
         if agent == concurrent_agent:
             raise HTTPException(400, "agent and concurrent_agent must differ")
-        docs = synergy_docs(cell, agent, concurrent_agent)
+        if method == "robust":
+            docs = [d for d in cell_model_synergies(model_cache.get(cell_of(cell)))
+                    if d["agent"] == agent and d["concurrent_agent"] == concurrent_agent]
+        else:
+            docs = synergy_docs(cell, agent, concurrent_agent)
         if not docs:
-            raise HTTPException(404, f"no synergies for agent {agent!r} with {concurrent_agent!r} in cell {cell_of(cell)!r}")
-        return synergy_matrix(docs, agent, concurrent_agent)
+            raise HTTPException(404, f"no {method} synergies for agent {agent!r} with {concurrent_agent!r} in cell "
+                                     f"{cell_of(cell)!r}")
+        return {**synergy_matrix(docs, agent, concurrent_agent), "method": method}
+
+    @app.get("/cell-model", tags=["statistics"])
+    def get_cell_model(cell: Optional[str] = Cell(), agent: Optional[str] = Name(),
+                       name: Optional[str] = Name()) -> dict[str, Any]:
+        """The cell model the planner plans with (schema cell_model, one document per task): nominal duration
+        when working alone with its posterior std, the spread of one execution, and per task of the other
+        agents the synergy s relative to working alone with its posterior std; kept current by the statistics
+        service from every stored result."""
+        docs = [d for d in model_cache.get(cell_of(cell))
+                if (agent is None or d["agent"] == agent) and (name is None or d["name"] == name)]
+        if not docs:
+            what = " ".join(f"{k} {v!r}" for k, v in (("agent", agent), ("task", name)) if v is not None)
+            raise HTTPException(404, f"no cell model{' for ' + what if what else ''} in cell {cell_of(cell)!r} yet")
+        return {"cell": cell_of(cell), "method": docs[0].get("method"),
+                "results": max(int(d.get("results") or 0) for d in docs),
+                "updated": max(float(d.get("updated") or 0) for d in docs), "tasks": plain(docs)}
 
     @app.post("/statistics/recompute", tags=["statistics"], dependencies=[Depends(writer)])
     def recompute(request: dict[str, Any] = Body(default_factory=dict)) -> dict[str, Any]:

@@ -48,3 +48,16 @@ def synergy_matrix(docs: Iterable[dict[str, Any]], agent: str, concurrent_agent:
 def agent_pairs(docs: Iterable[dict[str, Any]]) -> list[tuple[str, str]]:
     """Ordered (agent, concurrent_agent) pairs that have at least one coefficient."""
     return sorted({(d["agent"], d["concurrent_agent"]) for d in docs})
+
+
+def cell_model_synergies(cell_model: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The synergies of cell_model documents (one per task, each with its `synergies` list) in the
+    task_synergies shape, sorted like the collection."""
+    out = []
+    for d in cell_model:
+        for s in d.get("synergies") or []:
+            out.append({"agent": d["agent"], "agent_skill": d["name"], "concurrent_agent": s["concurrent_agent"],
+                        "concurrent_skill": s["concurrent_skill"], "synergy": s["synergy"], "std_err": s.get("std_err"),
+                        "counter": s["counter"], "success_rate": s.get("success_rate")})
+    out.sort(key=lambda d: (d["agent"], d["concurrent_agent"], d["agent_skill"], d["concurrent_skill"]))
+    return out

@@ -414,15 +414,3 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         docs.append(doc)
     docs.sort(key=lambda d: (d["agent"], d["name"]))
     return docs
-
-
-def synergy_documents_of(cell_model: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The cell model's synergies in the task_synergies shape (for the matrix, charts, `fit`)."""
-    out = []
-    for d in cell_model:
-        for s in d["synergies"]:
-            out.append({"agent": d["agent"], "agent_skill": d["name"], "concurrent_agent": s["concurrent_agent"],
-                        "concurrent_skill": s["concurrent_skill"], "synergy": s["synergy"], "std_err": s["std_err"],
-                        "counter": s["counter"], "success_rate": s["success_rate"]})
-    out.sort(key=lambda d: (d["agent"], d["concurrent_agent"], d["agent_skill"], d["concurrent_skill"]))
-    return out

@@ -6,7 +6,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .cell_model import METHOD as ROBUST, cell_model_documents, synergy_documents_of
+from services.runtime.synergy_matrix import cell_model_synergies
+
+from .cell_model import METHOD as ROBUST, cell_model_documents
 from .durations import compute_durations, duration_arrays
 from .rate import rate_documents
 from .records import InvalidResultError, ResultTable, load_results
@@ -58,7 +60,7 @@ def fit(results: ResultTable | Iterable[dict[str, Any]], method: str = "paper", 
     counters = pair_counters(table, pairs)
     if method == ROBUST:
         model = cell_model_documents(table, pairs, counters, arrays, outliers=outliers, seed=seed)
-        return FitResult(durations, synergy_documents_of(model), list(table.skipped), model)
+        return FitResult(durations, cell_model_synergies(model), list(table.skipped), model)
     if method == "rate":
         synergies = rate_documents(table, pairs, counters, outliers=outliers, seed=seed)
     else:

@@ -21,9 +21,10 @@ from typing import Any
 from services.runtime import clock
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
+from services.runtime.synergy_matrix import cell_model_synergies
 
 from . import IncrementalFit, InvalidResultError, ResultTable, fit
-from .cell_model import METHOD as ROBUST, cell_model_documents, fit_tasks, synergy_documents_of
+from .cell_model import METHOD as ROBUST, cell_model_documents, fit_tasks
 from .durations import duration_arrays
 from .synergy import pair_counters, table_pairs
 
@@ -154,7 +155,7 @@ class StatisticsService:
     def _compute(self, model: list[dict[str, Any]] | None) -> tuple[list[dict], list[dict], int]:
         if self.method == ROBUST and model is not None:
             with self._lock:
-                return self._inc.durations(), synergy_documents_of(model), len(self._seen)
+                return self._inc.durations(), cell_model_synergies(model), len(self._seen)
         if self.incremental:
             with self._lock:
                 return self._inc.durations(), self._inc.synergies(self.method), len(self._seen)

@@ -85,6 +85,39 @@ def test_reference_import_is_served(api):
     assert m["synergy"][i][j] == pytest.approx(1.0334560871124268)
 
 
+def test_cell_model_is_served(api):
+    """GET /cell-model and /synergy-matrix?method=robust serve the cell model the statistics service
+    keeps (here written as it would); the default method stays the authors'."""
+    from services.runtime.config import RuntimeConfig
+    from services.runtime.store import CELL_MODEL, Store
+    from services.statistics import fit
+
+    import_reference(api.env)
+    model = fit(extjson.read_documents(SAFETY_AREAS / "task_results.json"), "robust").cell_model
+    cfg = RuntimeConfig.from_env(api.env)
+    with Store(cfg) as store:
+        store.replace_all(CELL_MODEL, [{**d, "results": 1224, "updated": 1.7e9} for d in model])
+    served = api.get("/cell-model").json()
+    assert served["method"] == "robust" and served["results"] == 1224 and len(served["tasks"]) == 8
+    by_task = {(d["agent"], d["name"]): d for d in served["tasks"]}
+    for d in model:
+        assert by_task[(d["agent"], d["name"])]["nominal"] == pytest.approx(d["nominal"])
+        assert by_task[(d["agent"], d["name"])]["cell"] == cfg.cell
+    one = api.get("/cell-model", params={"agent": "ur5_on_guide", "name": "pick_blue_box"}).json()
+    assert [(t["agent"], t["name"]) for t in one["tasks"]] == [("ur5_on_guide", "pick_blue_box")]
+    params = {"agent": "ur5_on_guide", "concurrent_agent": "human_right_arm"}
+    paper = api.get("/synergy-matrix", params=params).json()
+    robust = api.get("/synergy-matrix", params={**params, "method": "robust"}).json()
+    assert paper["method"] == "paper" and robust["method"] == "robust"
+    assert robust["rows"] == paper["rows"] and robust["cols"] == paper["cols"]
+    i, j = paper["rows"].index("pick_orange_box"), paper["cols"].index("pick_blue_box")
+    assert paper["synergy"][i][j] == pytest.approx(1.0334560871124268)
+    expected = [s["synergy"] for d in model if (d["agent"], d["name"]) == ("ur5_on_guide", "pick_orange_box")
+                for s in d["synergies"] if s["concurrent_skill"] == "pick_blue_box"]
+    assert robust["synergy"][i][j] == pytest.approx(expected[0])
+    assert all(e is not None and e > 0 for row in robust["std_err"] for e in row)
+
+
 BAD = [
     ("get", "/task-properties", {"params": {"cell": "not a cell!"}}, 422),
     ("get", "/task-properties/{name}", {"path": "/task-properties/unknown_task"}, 404),
@@ -104,6 +137,9 @@ BAD = [
     ("get", "/synergy-matrix", {"params": {"agent": "ur5_on_guide"}}, 422),
     ("get", "/synergy-matrix", {"params": {"agent": "a", "concurrent_agent": "a"}}, 400),
     ("get", "/synergy-matrix", {"params": {"agent": "nobody", "concurrent_agent": "none"}}, 404),
+    ("get", "/synergy-matrix", {"params": {"agent": "a", "concurrent_agent": "b", "method": "magic"}}, 422),
+    ("get", "/cell-model", {"params": {"agent": ""}}, 422),
+    ("get", "/cell-model", {"params": {"name": "nothing_like_it"}}, 404),
     ("post", "/statistics/recompute", {"json": {"method": "guess"}}, 422),
     ("get", "/charts/{kind}.{fmt}", {"path": "/charts/pie.png"}, 422),
     ("get", "/cell.png", {"params": {"width": 5}}, 422),
