@@ -205,6 +205,7 @@ class Comparison:
     recipes: dict[str, list[str]]
     executed: dict[str, list[float]]        # mode -> executed makespan of each run (s, simulated time)
     wall: float
+    goal: str = "mosaic-24"                 # the goal's name, for the report and the chart
 
     def stats(self, mode: str) -> tuple[float, float]:
         import numpy as np
@@ -213,7 +214,25 @@ class Comparison:
         return float(x.mean()), float(x.std(ddof=1)) if len(x) > 1 else 0.0
 
     def predicted(self, mode: str) -> float:
-        return float(self.plans[mode]["planner"]["predicted_makespan"])
+        """The predicted mean makespan: the Monte Carlo mean of the cell model, else the point prediction."""
+        report = self.plans[mode]["planner"]
+        return float((report.get("prediction") or {}).get("mean", report["predicted_makespan"]))
+
+    def interval(self, mode: str) -> tuple[float, float] | None:
+        """The 90 % interval predicted for one run (None without a cell model)."""
+        prediction = self.plans[mode]["planner"].get("prediction")
+        return tuple(prediction["interval"]) if prediction else None
+
+    def coverage(self, mode: str) -> float | None:
+        """The share of runs whose makespan fell inside the predicted interval."""
+        iv = self.interval(mode)
+        if iv is None or not self.executed[mode]:
+            return None
+        return sum(iv[0] <= x <= iv[1] for x in self.executed[mode]) / len(self.executed[mode])
+
+    def error(self, mode: str) -> float:
+        """Predicted mean over executed mean, minus 1."""
+        return self.predicted(mode) / self.stats(mode)[0] - 1.0
 
     @property
     def executed_ratio(self) -> float:
@@ -231,16 +250,26 @@ def executed_makespan(store: st.Store, recipe: str) -> float:
     return max(d["t_end"] for d in docs) - min(d["t_start"] for d in docs)
 
 
+def goal_name(path: Path) -> str:
+    """How the report and the chart name a goal: the shipped mosaic-24 as the authors do, else the file."""
+    return "mosaic-24" if path.resolve() == MOSAIC_GOAL else path.stem
+
+
 def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, time_limit: float, console: Console,
-                   goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0) -> Comparison:
+                   goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0,
+                   goal: str = "mosaic-24", model: str = "cell_model") -> Comparison:
     """Plan the goal in both modes with the planner service, then run the two plans alternately."""
     plans = {}
     for mode in COMPARE_MODES:
         plans[mode] = bus.request(bus.key("planner", "solve"), {"goal": goal_text, "mode": mode, "time_limit": time_limit,
-                                                                "seed": seed, "replan": replan}, timeout=time_limit + 120)
+                                                                "seed": seed, "replan": replan, "model": model},
+                                  timeout=time_limit + 120)
         p = plans[mode]["planner"]
-        console.print(f"{mode} plan {plans[mode]['plan_id']}: predicted makespan {p['predicted_makespan']:.2f} s "
-                      f"({p['status']}, {p['solve_time']:.1f} s)")
+        pred = p.get("prediction")
+        console.print(f"{mode} plan {plans[mode]['plan_id']}: predicted makespan "
+                      + (f"mean {pred['mean']:.2f} s, 90 % interval [{pred['interval'][0]:.2f}, {pred['interval'][1]:.2f}] s"
+                         if pred else f"{p['predicted_makespan']:.2f} s")
+                      + f" ({(p.get('model') or {}).get('source', 'paper')} model, {p['status']}, {p['solve_time']:.1f} s)")
     events: queue.Queue = queue.Queue()
     bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
@@ -261,7 +290,7 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
                 recipes[mode].append(recipe)
                 executed[mode].append(executed_makespan(store, recipe))
                 progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
-    return Comparison(plans, recipes, executed, time.monotonic() - t0)
+    return Comparison(plans, recipes, executed, time.monotonic() - t0, goal)
 
 
 def comparison_chart(cmp: Comparison, path: Path, title: str) -> None:
@@ -285,8 +314,12 @@ def comparison_chart(cmp: Comparison, path: Path, title: str) -> None:
         ax.scatter(xs, cmp.executed[mode], s=10, color=colours[mode], alpha=0.8, zorder=3)
         ax.errorbar([i + 0.32], [mean], yerr=[std], fmt="o", color="black", capsize=4, ms=4, zorder=4,
                     label="executed mean ± std" if i == 0 else None)
+        iv = cmp.interval(mode)
+        if iv is not None:
+            ax.vlines(i - 0.32, iv[0], iv[1], color="#e67e22", lw=2, zorder=3,
+                      label="predicted 90 % interval, one run" if i == 0 else None)
         ax.scatter([i - 0.32], [cmp.predicted(mode)], marker="D", s=40, color="#e67e22", zorder=4,
-                   label="predicted (learned model)" if i == 0 else None)
+                   label="predicted mean (learned model)" if i == 0 else None)
         ax.annotate(f"{mean:.1f} ± {std:.1f} s", (i, max(cmp.executed[mode])), textcoords="offset points",
                     xytext=(0, 6), ha="center", fontsize=8)
         ax2.plot(range(1, len(cmp.executed[mode]) + 1), cmp.executed[mode], "o-", ms=3, color=colours[mode], label=mode)
@@ -294,7 +327,8 @@ def comparison_chart(cmp: Comparison, path: Path, title: str) -> None:
     ax.set_ylabel("executed makespan (s, simulated)")
     ax.set_title(f"synergy / baseline: executed {cmp.executed_ratio:.3f}, predicted {cmp.predicted_ratio:.3f}", fontsize=9)
     ax.legend(fontsize=7, loc="best")
-    values = [x for v in cmp.executed.values() for x in v] + [cmp.predicted(m) for m in COMPARE_MODES]
+    values = [x for v in cmp.executed.values() for x in v] + [cmp.predicted(m) for m in COMPARE_MODES] \
+        + [x for m in COMPARE_MODES for x in (cmp.interval(m) or ())]
     span = max(values) - min(values)
     ax.set_ylim(min(values) - 0.1 * span - 0.5, max(values) + 0.15 * span + 0.5)
     ax.set_xlim(-0.6, len(COMPARE_MODES) - 0.4)
@@ -313,7 +347,7 @@ def write_comparison(out: Path, cfg: RuntimeConfig, cmp: Comparison, runs: int, 
     import json
 
     out.mkdir(parents=True, exist_ok=True)
-    title = f"mosaic-24 in the simulated cell, cell {cfg.cell}: {runs} runs of each plan"
+    title = f"{cmp.goal} in the simulated cell, cell {cfg.cell}: {runs} runs of each plan"
     comparison_chart(cmp, out / "plan_comparison.png", title)
     if docs_chart is not None:
         try:
@@ -321,32 +355,45 @@ def write_comparison(out: Path, cfg: RuntimeConfig, cmp: Comparison, runs: int, 
             docs_chart.write_bytes((out / "plan_comparison.png").read_bytes())
         except OSError as exc:
             console.print(f"[yellow]could not write {docs_chart}: {exc.strerror or exc}[/yellow]")
-    summary = {"cell": cfg.cell, "runs": runs, "wall": round(cmp.wall, 1),
+    summary = {"cell": cfg.cell, "goal": cmp.goal, "runs": runs, "wall": round(cmp.wall, 1),
                "executed_ratio": round(cmp.executed_ratio, 4), "predicted_ratio": round(cmp.predicted_ratio, 4),
-               "modes": {m: {"plan_id": cmp.plans[m]["plan_id"], "predicted_makespan": cmp.predicted(m),
+               "modes": {m: {"plan_id": cmp.plans[m]["plan_id"], "predicted_mean": round(cmp.predicted(m), 3),
+                             "predicted_point": cmp.plans[m]["planner"]["predicted_makespan"],
+                             "predicted_interval": cmp.interval(m), "coverage": cmp.coverage(m),
+                             "prediction_error": round(cmp.error(m), 4),
+                             "model": cmp.plans[m]["planner"].get("model"),
                              "executed_mean": round(cmp.stats(m)[0], 3), "executed_std": round(cmp.stats(m)[1], 3),
                              "executed": [round(x, 3) for x in cmp.executed[m]], "recipes": cmp.recipes[m]}
                          for m in COMPARE_MODES}}
     (out / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
     for m in COMPARE_MODES:
         (out / f"plan_{m}.json").write_text(json.dumps(cmp.plans[m], indent=2, default=str) + "\n")
-    lines = [f"# Plan comparison: mosaic-24, {runs} runs of each plan", "",
-             "| plan | predicted (s) | executed mean (s) | std (s) | min | max |", "|---|---|---|---|---|---|"]
+    lines = [f"# Plan comparison: {cmp.goal}, {runs} runs of each plan", "",
+             "| plan | predicted mean (s) | predicted 90 % interval (s) | executed mean (s) | std (s) | error | "
+             "coverage | min | max |", "|---|---|---|---|---|---|---|---|---|"]
     for m in COMPARE_MODES:
         mean, std = cmp.stats(m)
-        lines.append(f"| {m} | {cmp.predicted(m):.2f} | {mean:.2f} | {std:.2f} | {min(cmp.executed[m]):.2f} | "
-                     f"{max(cmp.executed[m]):.2f} |")
-    lines += ["", f"synergy / baseline: executed **{cmp.executed_ratio:.3f}**, predicted by the evaluator "
-              f"{cmp.predicted_ratio:.3f}", "", "![comparison](plan_comparison.png)", ""]
+        iv, cov = cmp.interval(m), cmp.coverage(m)
+        lines.append(f"| {m} | {cmp.predicted(m):.2f} | " + (f"[{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "–")
+                     + f" | {mean:.2f} | {std:.2f} | {100 * cmp.error(m):+.1f} % | "
+                     + (f"{100 * cov:.0f} %" if cov is not None else "–")
+                     + f" | {min(cmp.executed[m]):.2f} | {max(cmp.executed[m]):.2f} |")
+    source = (cmp.plans[COMPARE_MODES[0]]["planner"].get("model") or {}).get("source", "paper")
+    lines += ["", f"Model: `{source}`; coverage is the share of runs inside the predicted interval.", "",
+              f"synergy / baseline: executed **{cmp.executed_ratio:.3f}**, predicted {cmp.predicted_ratio:.3f}", "",
+              "![comparison](plan_comparison.png)", ""]
     (out / "comparison.md").write_text("\n".join(lines))
 
 
 def comparison_table(cmp: Comparison) -> Table:
-    table = Table(title="executed makespan in the simulated cell (s)")
-    for col in ("plan", "predicted", "executed mean", "std", "min", "max", "runs"):
+    table = Table(title=f"{cmp.goal}: executed makespan in the simulated cell (s)")
+    for col in ("plan", "predicted mean", "90 % interval", "executed mean", "std", "error", "coverage", "min", "max",
+                "runs"):
         table.add_column(col, justify="left" if col == "plan" else "right")
     for m in COMPARE_MODES:
         mean, std = cmp.stats(m)
-        table.add_row(m, f"{cmp.predicted(m):.2f}", f"{mean:.2f}", f"{std:.2f}", f"{min(cmp.executed[m]):.2f}",
-                      f"{max(cmp.executed[m]):.2f}", str(len(cmp.executed[m])))
+        iv, cov = cmp.interval(m), cmp.coverage(m)
+        table.add_row(m, f"{cmp.predicted(m):.2f}", f"[{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "–", f"{mean:.2f}",
+                      f"{std:.2f}", f"{100 * cmp.error(m):+.1f} %", f"{100 * cov:.0f} %" if cov is not None else "–",
+                      f"{min(cmp.executed[m]):.2f}", f"{max(cmp.executed[m]):.2f}", str(len(cmp.executed[m])))
     return table

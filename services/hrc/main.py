@@ -271,6 +271,8 @@ def experiment_compare(
     replan: bool = typer.Option(False, "--replan/--no-replan", help="let the planner re-plan the runs online"),
     out: Path = typer.Option(Path("out/compare"), help="folder for comparison.md/.json and plan_comparison.png"),
     docs: bool = typer.Option(True, "--docs/--no-docs", help="also write the chart to docs/plan_comparison.png"),
+    model: str = typer.Option("cell_model", help="what the planner plans with: cell_model (predicted mean and "
+                                                 "90 % interval) or paper (the authors' durations and synergies)"),
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
     from services.runtime import store as st
@@ -280,6 +282,8 @@ def experiment_compare(
 
     from . import experiment as exp
 
+    if model not in ("cell_model", "paper"):
+        fail(f"unknown model {model!r}; expected cell_model or paper")
     goal_path = goal or exp.MOSAIC_GOAL
     try:
         goal_text = goal_path.read_text(encoding="utf-8")
@@ -294,10 +298,11 @@ def experiment_compare(
                 camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console)
                 console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
                               f"from {camp.results} results")
-            cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed)
+            cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed,
+                                     goal=exp.goal_name(goal_path), model=model)
         console.print(exp.comparison_table(cmp))
         console.print(f"synergy / baseline executed makespan: {cmp.executed_ratio:.3f} "
-                      f"(predicted by the evaluator: {cmp.predicted_ratio:.3f}); {runs} runs each, "
+                      f"(predicted: {cmp.predicted_ratio:.3f}); {runs} runs each, "
                       f"{cmp.wall:.1f} s of runs, total {time.monotonic() - t_start:.1f} s wall")
         exp.write_comparison(out, cfg, cmp, runs, REPO_ROOT / "docs" / "plan_comparison.png" if docs else None,
                              console)

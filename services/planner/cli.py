@@ -1,13 +1,16 @@
 """Planner commands, mounted by the lead as ``hrc plan``:
 
     hrc plan solve GOAL [--mode baseline|synergy|not-neighbouring] [--time-limit S] [--out plan.json]
-                   [--properties FILE --durations FILE [--synergies FILE]] [--dispatch [--no-replan]]
-    hrc plan evaluate PLAN --durations FILE [--synergies FILE] [--goal GOAL --properties FILE]
+                   [--properties FILE (--cell-model FILE | --durations FILE [--synergies FILE])]
+                   [--model cell_model|paper] [--dispatch [--no-replan]]
+    hrc plan evaluate PLAN (--cell-model FILE | --durations FILE [--synergies FILE]) [--goal GOAL --properties FILE]
 
 GOAL: the authors' goal YAML or our JSON goal, or the name of a goal shipped in services/planner/goals
 (``mosaic24``). PLAN: our JSON plan or the authors' solution YAML. Model files are mongoexport exports
-(JSON array or JSON lines). Without --durations/--synergies (and --properties) ``solve`` reads the cell's
-model from the store (HRC_MONGO_URL, HRC_MONGO_DB, HRC_CELL) and stores the plan in ``plans``;
+(JSON array or JSON lines); --cell-model also takes the output of ``hrc stats fit --method robust``, and
+gives a predicted mean makespan and 90 % interval besides the point prediction. Without model files (and
+--properties) ``solve`` reads the cell's model from the store (HRC_MONGO_URL, HRC_MONGO_DB, HRC_CELL:
+the cell model, or the paper's collections with --model paper) and stores the plan in ``plans``;
 ``--dispatch`` then runs it on the stack (the dispatcher, over Zenoh) until it ends and prints the
 executed makespan from the stored results. Errors exit with status 2 and one line on stderr.
 """
@@ -25,6 +28,7 @@ from .evaluator import evaluate_plan
 from .goal import Goal, load_goal, load_task_properties
 from .model import CellModel
 from .plan import load_plan
+from .prediction import predict
 from .solver import MODES, solve_goal
 
 GOALS_DIR = Path(__file__).resolve().parent / "goals"
@@ -52,9 +56,14 @@ def _need(path: Optional[Path], option: str, why: str) -> Path:
     return path
 
 
-def _load_model(durations: Optional[Path], synergies: Optional[Path], synergies_required: bool) -> CellModel:
-    d = _need(durations, "--durations", "(expected durations per agent and task; give no model file at all to "
-                                        "read the store)")
+def _load_model(durations: Optional[Path], synergies: Optional[Path], synergies_required: bool,
+                cell_model: Optional[Path] = None) -> CellModel:
+    if cell_model is not None:
+        if durations is not None or synergies is not None:
+            _fail("--cell-model replaces --durations/--synergies: give one or the other")
+        return CellModel.from_cell_model_file(_need(cell_model, "--cell-model", ""))
+    d = _need(durations, "--durations", "(expected durations per agent and task, or --cell-model; give no "
+                                        "model file at all to read the store)")
     s = _need(synergies, "--synergies", "for this mode") if synergies_required or synergies is not None else None
     return CellModel.from_files(d, s)
 
@@ -66,6 +75,12 @@ def solve(
     time_limit: float = typer.Option(5.0, "--time-limit", help="seconds for the whole solve"),
     durations: Optional[Path] = typer.Option(None, "--durations", help="task durations export (default: the store)"),
     synergies: Optional[Path] = typer.Option(None, "--synergies", help="task synergies export (default: the store)"),
+    cell_model: Optional[Path] = typer.Option(None, "--cell-model",
+                                              help="cell model export or `hrc stats fit --method robust` output "
+                                                   "(instead of --durations/--synergies)"),
+    model_source: str = typer.Option("cell_model", "--model",
+                                     help="from the store: cell_model (default) or paper (task_durations and "
+                                          "task_synergies, planned with the rate law: an approximation)"),
     properties: Optional[Path] = typer.Option(None, "--properties", help="task properties export (default: the store)"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the plan JSON here (default: stdout)"),
     avoid: list[str] = typer.Option([], "--avoid", help="not-neighbouring pair NAME_OR_ID,NAME_OR_ID (repeatable)"),
@@ -101,7 +116,7 @@ def solve(
                     _fail(f"--avoid expects NAME_A,NAME_B, got {item!r}")
                 pairs.append((parts[0], parts[1]))
         # Either every input from files (offline) or every input from the store.
-        from_store = durations is None and synergies is None and properties is None
+        from_store = durations is None and synergies is None and cell_model is None and properties is None
         store = None
         cfg = None
         if from_store or dispatch:
@@ -110,7 +125,7 @@ def solve(
             if from_store:
                 props = _store_properties(store)
                 goal_obj = load_goal(goal, props)
-                model = _store_model(store)
+                model = _store_model(store, model_source)
                 if mode == "synergy" and not model.synergies:
                     typer.echo("warning: the store has no synergies for this cell: the synergy plan ignores "
                                "coupling (learn them with `hrc experiment learn`)", err=True)
@@ -120,7 +135,7 @@ def solve(
                 goal_obj = load_goal(goal, props)
                 needs_synergies = mode == "synergy" or (mode == "not-neighbouring" and pairs is None
                                                         and not goal_obj.not_neighbouring)
-                model = _load_model(durations, synergies, needs_synergies)
+                model = _load_model(durations, synergies, needs_synergies and cell_model is None, cell_model)
             if cfg is not None:
                 cell = cfg.cell
             plan = solve_goal(goal_obj, model, mode, time_limit=time_limit, time_unit=time_unit, num_workers=workers,
@@ -139,9 +154,9 @@ def solve(
             elif not dispatch:
                 typer.echo(json.dumps(doc, indent=2))
             p = plan.planner
-            typer.echo(f"{p['mode']}: predicted makespan {p['predicted_makespan']:.2f} s, {p['status']}, "
-                       f"objective {p['objective']:.2f} s, bound {p['bound']:.2f} s, gap {100 * p['gap']:.1f} %, "
-                       f"{p['solve_time']:.2f} s" + (f", wrote {out}" if out else "")
+            typer.echo(f"{p['mode']}: predicted makespan {p['predicted_makespan']:.2f} s{_interval(p.get('prediction'))}, "
+                       f"{p['status']}, objective {p['objective']:.2f} s, bound {p['bound']:.2f} s, "
+                       f"gap {100 * p['gap']:.1f} %, {p['solve_time']:.2f} s" + (f", wrote {out}" if out else "")
                        + (f", stored as plan {plan_id}" if plan_id else ""), err=True)
             for w in model.warnings:
                 typer.echo(f"warning: {w}", err=True)
@@ -152,6 +167,13 @@ def solve(
                 store.close()
     except PlanningError as exc:
         _fail(str(exc))
+
+
+def _interval(prediction: dict | None) -> str:
+    if not prediction:
+        return ""
+    lo, hi = prediction["interval"]
+    return f" (mean {prediction['mean']:.2f} s, {100 * prediction['level']:.0f} % of runs in [{lo:.2f}, {hi:.2f}] s)"
 
 
 def _open_store():
@@ -181,13 +203,13 @@ def _store_properties(store):
         _unreachable(store, exc)
 
 
-def _store_model(store) -> CellModel:
+def _store_model(store, source: str = "cell_model") -> CellModel:
     from services.runtime.store import StoreUnavailable
 
     from .storage import load_model
 
     try:
-        return load_model(store)
+        return load_model(store, source=source)
     except StoreUnavailable as exc:
         _unreachable(store, exc)
 
@@ -266,6 +288,11 @@ def evaluate(
     durations: Optional[Path] = typer.Option(None, "--durations", help="task durations export"),
     synergies: Optional[Path] = typer.Option(None, "--synergies",
                                              help="task synergies export (omit: no coupling)"),
+    cell_model: Optional[Path] = typer.Option(None, "--cell-model",
+                                              help="cell model export or `hrc stats fit --method robust` output "
+                                                   "(instead of --durations/--synergies): also the mean and 90 % "
+                                                   "interval of one run"),
+    samples: int = typer.Option(1000, "--samples", min=10, max=100000, help="Monte Carlo runs (with --cell-model)"),
     goal: Optional[Path] = typer.Option(None, "--goal", help="goal of an authors' solution (names, precedences)"),
     properties: Optional[Path] = typer.Option(None, "--properties", help="task properties export (with --goal)"),
     hold_to_planned: bool = typer.Option(False, "--hold-to-planned", help="no task starts before its planned start"),
@@ -275,7 +302,7 @@ def evaluate(
     try:
         if not plan.is_file():
             _fail(f"plan file not found: {plan}")
-        model = _load_model(durations, synergies, False)
+        model = _load_model(durations, synergies, False, cell_model)
         goal_obj: Goal | None = None
         if goal is not None:
             if not goal.is_file():
@@ -283,13 +310,15 @@ def evaluate(
             goal_obj = load_goal(goal, load_task_properties(_need(properties, "--properties", "with --goal")))
         p = load_plan(plan, goal=goal_obj, model=model)
         ev = evaluate_plan(p, model, hold_to_planned=hold_to_planned)
+        prediction = None if hold_to_planned else predict(p, model, samples=samples)
         if as_json:
             typer.echo(json.dumps({"predicted_makespan": round(ev.makespan, 4),
+                                   **({"prediction": prediction.to_dict()} if prediction else {}),
                                    "tasks": [{"id": t.id, "agent": t.agent, "name": t.name,
                                               "t_start": round(ev.t_start[t.id], 4),
                                               "t_end": round(ev.t_end[t.id], 4)} for t in p.tasks]}, indent=2))
         else:
-            typer.echo(f"predicted makespan: {ev.makespan:.3f} s")
+            typer.echo(f"predicted makespan: {ev.makespan:.3f} s{_interval(prediction.to_dict() if prediction else None)}")
             ends: dict[str, float] = {}
             for t in p.tasks:
                 ends[t.agent] = max(ends.get(t.agent, 0.0), ev.t_end[t.id])

@@ -20,7 +20,7 @@ A pair with no synergy document (never seen together) or a null synergy plans as
 Synergies below ``MIN_SYNERGY`` (least squares can give one negative value on the authors' data)
 are raised to it, and the change is recorded in ``CellModel.warnings``.
 
-Two sources (``CellModel.source``):
+Two sources (``CellModel.source``, from ``info``):
 
 * ``cell_model`` (the default, ``from_cell_model``): the statistics' cell model (method robust),
   whose nominal duration is the duration when working alone and whose s is relative to it, exactly
@@ -81,9 +81,8 @@ class CellModel:
     durations: dict[tuple[str, str], float]
     synergies: dict[SynergyKey, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
-    source: str = "paper"
     posterior: dict[tuple[str, str], TaskPosterior] = field(default_factory=dict)
-    info: dict[str, Any] = field(default_factory=dict)  # what the plan report says of the model
+    info: dict[str, Any] = field(default_factory=dict)  # what the plan report says of the model: source, results
 
     @classmethod
     def from_documents(cls, duration_docs: Iterable[Mapping[str, Any]],
@@ -178,13 +177,37 @@ class CellModel:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],
                                    synergy_docs)
-        model.source, model.posterior = "cell_model", posterior
+        model.posterior = posterior
         model.info = {"source": "cell_model", "results": results}
         return model
 
+    @classmethod
+    def from_cell_model_file(cls, path: str | Path) -> "CellModel":
+        """A cell_model export (JSON array or lines) or the output of `hrc stats fit --method robust`."""
+        import json
+
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise PlanningError(f"{path}: {exc.strerror or exc}") from None
+        except ValueError:
+            data = None
+        if isinstance(data, dict):
+            if not isinstance(data.get("cell_model"), list):
+                raise PlanningError(f"{path}: no 'cell_model' list (fit with `hrc stats fit --method robust`)")
+            return cls.from_cell_model(data["cell_model"])
+        try:
+            return cls.from_cell_model(read_documents(path))
+        except ExtJsonError as exc:
+            raise PlanningError(str(exc)) from None
+
     def without_synergies(self) -> "CellModel":
         return CellModel(durations=dict(self.durations), synergies={}, warnings=list(self.warnings),
-                         source=self.source, info=dict(self.info))
+                         info=dict(self.info))
+
+    @property
+    def source(self) -> str:
+        return self.info.get("source", "paper")
 
     def expected_duration(self, agent: str, name: str) -> float | None:
         return self.durations.get((agent, name))

@@ -69,17 +69,22 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
         col_of = {c: i for i, c in enumerate(p.columns)}
         vs = [v for v in range(n_nodes) if agents[v] != agents[u] and keys[v] in col_of]
         slots.append((vs, [col_of[keys[v]] for v in vs]))
-    draws = [None if p is None else p.mean + rng.standard_normal((samples, p.mean.size)) @ _sqrt_cov(p.cov).T
-             for p in post]
+    # the posterior draws of every task the model knows, in a fixed order (common to all plans)
+    drawn = {k: p.mean + rng.standard_normal((samples, p.mean.size)) @ _sqrt_cov(p.cov).T
+             for k, p in sorted(model.posterior.items())}
+    draws = [drawn.get(k) for k in keys]
     n_tasks = len(plan.tasks)
+    # One execution's draws go by task id, so two plans of a goal see the same executions (common random
+    # numbers: their difference is far less noisy than either mean).
+    by_id = np.argsort(np.argsort([t.id for t in plan.tasks], kind="stable"))
     task_post = [post[prep.node[k]] for k in range(n_tasks)]
     sigma = np.array([p.spread if p else 0.0 for p in task_post])
     omega = np.array([p.loss_cv if p else 0.0 for p in task_post])
     wide = np.array([[p.outlier_share if p else 0.0 for p in task_post]])
     scale = np.array([p.outlier_scale if p else 1.0 for p in task_post])
-    widen = np.where(rng.random((samples, n_tasks)) < wide, scale, 1.0)
-    noise = rng.standard_normal((samples, n_tasks)) * sigma * widen
-    extra = rng.standard_normal((samples, n_tasks)) * omega * widen
+    widen = np.where(rng.random((samples, n_tasks))[:, by_id] < wide, scale, 1.0)
+    noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma * widen
+    extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega * widen
     fixed = np.empty(n_nodes)   # d̂ of the nodes without a posterior
     fixed[prep.node] = prep.work
     makespans = np.empty(samples)

@@ -2,13 +2,16 @@
 
 * ``hrc/<cell>/planner/solve`` (query, ``planner_solve_request`` -> ``plan``): the goal (our JSON goal,
   or the authors' goal YAML as text) is planned with the cell's learned model from the store
-  (task_properties, task_durations, task_synergies); the plan, with its ``planner`` report (which also
-  keeps the goal, so the plan can be re-planned later), is stored in ``plans`` under a new ``plan_id``.
+  (task_properties and the cell model, or task_durations and task_synergies with ``model: paper``); the
+  plan, with its ``planner`` report (which also keeps the goal, so the plan can be re-planned later, the
+  model it used and, from the cell model, the predicted mean makespan and 90 % interval), is stored in
+  ``plans`` under a new ``plan_id``.
 * plan events (``hrc/<cell>/plan/*/event``): every run whose plan carries a planner report (mode
   baseline or synergy, ``replan`` not false) is followed (``replan.RunTracker``). When a task ends off
   its planned end by more than the threshold, the tasks not yet started are re-planned from the run's
   current state (``replan.replan_run``) and, if that is predicted to end earlier, sent to the
-  dispatcher as a ``replace`` command; the run goes on without stopping.
+  dispatcher as a ``replace`` command; the run goes on without stopping. Each re-plan reads the model
+  again, so it uses what the statistics service learned meanwhile (this run's results included).
 
 Handlers only record; re-plans run on their own thread, one at a time, so events keep being counted
 while a re-plan searches. The dispatcher's status of the run is the truth about which tasks started:
@@ -81,7 +84,7 @@ class PlannerService:
             if isinstance(goal_data, str):
                 goal_data = parse_goal_text(goal_data, "goal")
             properties = load_properties(self.store)
-            model = load_model(self.store)
+            model = load_model(self.store, source=req.get("model", "cell_model"))
             goal = goal_from_dict(goal_data, properties)
             plan = solve_goal(goal, model, mode, time_limit=time_limit, time_unit=self.cfg.planner_time_unit,
                               num_workers=self.cfg.planner_workers, seed=int(req.get("seed", 0)), cell=self.cfg.cell,
@@ -132,9 +135,7 @@ class PlannerService:
             return None
         try:
             properties = load_properties(self.store)
-            model = load_model(self.store)
-            if report["mode"] == "baseline":
-                model = model.without_synergies()  # a baseline run stays a no-synergy plan when re-planned
+            model = self._run_model(report)
             goal = None
             if isinstance(report.get("goal"), dict):
                 goal = goal_from_dict(report["goal"], properties)
@@ -149,6 +150,14 @@ class PlannerService:
                 tracker.on_finished(tid, ts.get("t_start"), ts.get("t_end"))
         log.info("following plan run", extra={"recipe": recipe, "mode": report["mode"]})
         return tracker
+
+    def _run_model(self, report: dict[str, Any]):
+        """The model a run's re-plans use: the same source as its plan, as the store holds it now."""
+        source = (report.get("model") or {}).get("source", "cell_model")
+        model = load_model(self.store, source=source if source in ("cell_model", "paper") else "cell_model")
+        if report["mode"] == "baseline":
+            model = model.without_synergies()  # a baseline run stays a no-synergy plan when re-planned
+        return model
 
     def on_event(self, ev: dict[str, Any]) -> None:
         recipe, kind = ev["recipe"], ev["event"]
@@ -219,6 +228,13 @@ class PlannerService:
             if t0 is None or not ends:
                 return
             try:
+                tracker.model = self._run_model(run["plan"].get("planner") or {})
+            except st.StoreUnavailable:
+                log.warning("store unreachable: re-planning with the model read before", extra={"recipe": recipe})
+            except PlanningError as exc:
+                log.warning("cannot read the model: re-planning with the one read before",
+                            extra={"recipe": recipe, "reason": str(exc)})
+            try:
                 result = replan_run(tracker.goal, tracker.model, run["plan"]["tasks"], states, t0=t0, now=max(ends),
                                     corrections=factors, properties=tracker.properties,
                                     time_limit=self.cfg.planner_replan_time_limit, seed=tracker.checks + attempt,
@@ -237,8 +253,9 @@ class PlannerService:
             tasks = self._still_pending(recipe, result.tasks)
             if tasks is None:
                 continue  # something started meanwhile in a way the new schedule did not foresee: again
-            report = {**(run["plan"].get("planner") or {}), "source": "replan", "replans": tracker.replans + 1,
-                      "predicted_makespan": round(result.makespan, 4),
+            previous = {k: v for k, v in (run["plan"].get("planner") or {}).items() if k != "prediction"}  # of the first plan
+            report = {**previous, "source": "replan", "replans": tracker.replans + 1,
+                      "predicted_makespan": round(result.makespan, 4), "model": dict(tracker.model.info),
                       "replanned": {"run_time": round(result.now, 4), "task_id": dev.task_id,
                                     "deviation": round(dev.deviation, 4),
                                     "previous_predicted_makespan": round(result.current_makespan, 4),

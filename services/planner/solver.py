@@ -44,11 +44,13 @@ from .evaluator import evaluate_plan
 from .goal import Goal
 from .model import CellModel, not_neighbouring_pairs
 from .plan import Plan, PlannedTask, new_recipe_id
+from .prediction import DEFAULT_SAMPLES, predict
 from .problem import ProblemTask, descendants, followers, interchangeable_groups, prepare_tasks
 from .search import Decoded, SequenceSearch
 
 MODES = ("baseline", "synergy", "not-neighbouring")
 _SCALE = 1000  # fixed-point scale of the coupled-duration equation
+SELECTION_SAMPLES = 300  # Monte Carlo runs per candidate plan when a posterior chooses between them
 _STATUS = {cp_model.OPTIMAL: "OPTIMAL", cp_model.FEASIBLE: "FEASIBLE"}
 
 
@@ -467,8 +469,11 @@ def solve_goal(
     cell: str = "cell1",
     recipe: str | None = None,
     log: bool = False,
+    samples: int = DEFAULT_SAMPLES,
 ) -> Plan:
     """Plan ``goal``; returns a Plan whose times are the evaluator's prediction under ``model``.
+    With a posterior (the cell model) the report also has ``prediction``: the mean makespan and the
+    90 % interval of one run from ``samples`` Monte Carlo runs of the evaluator (prediction.py).
 
     ``time_limit`` (s) bounds the whole call. In ``synergy`` mode up to ``baseline_fraction`` of it goes
     to the baseline CP-SAT plan, the search runs until ``search_fraction`` of it, CP-SAT the rest. In
@@ -491,6 +496,7 @@ def solve_goal(
             list(goal.not_neighbouring) or not_neighbouring_pairs(model, avoid_threshold))
     index = {t.id: k for k, t in enumerate(tasks)}
     info: dict = {}
+    baseline_plan: Plan | None = None
 
     if mode == "synergy":
         base = _Builder(tasks, model, "baseline", time_unit)
@@ -498,7 +504,8 @@ def solve_goal(
         search = SequenceSearch(tasks, model, seed=seed)
         initial, seed_name = search.greedy_candidate(), "greedy"
         if status in _STATUS:  # the baseline plan is the usual seed; the greedy one if it came too late
-            assignment, starts, _ = base.extract(solver)
+            assignment, starts, ends = base.extract(solver)
+            baseline_plan = Plan(tasks=_planned_tasks(tasks, assignment, starts, ends, keep_waits=False), cell=cell)
             from_baseline = search.candidate_from(assignment, starts)
             if search.cost(from_baseline) <= search.cost(initial):
                 initial, seed_name = from_baseline, "baseline"
@@ -544,7 +551,18 @@ def solve_goal(
         candidates.append((evaluate_plan(plan, model).makespan, plan, "search"))
     if not candidates:
         raise PlanningError(_failure(status, mode, time_limit))
-    predicted, plan, source = min(candidates, key=lambda c: c[0])
+    if mode == "synergy" and model.posterior and samples:
+        # With a posterior the mean over its Monte Carlo runs decides (the point model's best plan can be
+        # fragile: a near miss of a stop in the point model is a stop in part of the runs), with the
+        # baseline plan as one more candidate, so a synergy plan is never predicted slower than it.
+        if baseline_plan is not None:
+            baseline_plan.recipe = recipe
+            candidates.append((evaluate_plan(baseline_plan, model).makespan, baseline_plan, "baseline"))
+        means = [predict(p, model, samples=SELECTION_SAMPLES, seed=seed).mean for _, p, _ in candidates]
+        info["candidates"] = {src: round(m, 4) for (_, _, src), m in zip(candidates, means)}
+        predicted, plan, source = candidates[min(range(len(candidates)), key=means.__getitem__)]
+    else:
+        predicted, plan, source = min(candidates, key=lambda c: c[0])
     ev = evaluate_plan(plan, model)
     plan = plan.with_times(ev.t_start, ev.t_end).sorted_by_start()
     if status in _STATUS:
@@ -567,6 +585,11 @@ def solve_goal(
     }
     if pairs:
         plan.planner["not_neighbouring"] = [list(p) for p in pairs]
+    if model.info:
+        plan.planner["model"] = dict(model.info)
+    prediction = predict(plan, model, samples=samples, seed=seed) if samples else None
+    if prediction is not None:
+        plan.planner["prediction"] = prediction.to_dict()
     return plan
 
 

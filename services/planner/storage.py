@@ -20,14 +20,35 @@ def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskP
     return task_properties_from_documents(docs)
 
 
-def load_model(store: st.Store, cell: str | None = None) -> CellModel:
-    """The cell's learned model; PlanningError when it has no durations yet."""
+MODEL_SOURCES = ("cell_model", "paper")
+
+
+def load_model(store: st.Store, cell: str | None = None, source: str = "cell_model") -> CellModel:
+    """The cell's learned model: the statistics' cell model (default), or the paper's durations and
+    synergies (`source="paper"`, and the fallback while no cell model is stored, with a warning);
+    PlanningError when it has no durations yet."""
+    if source not in MODEL_SOURCES:
+        raise PlanningError(f"unknown model {source!r}; expected one of {', '.join(MODEL_SOURCES)}")
+    if source == "cell_model":
+        docs = store.find(st.CELL_MODEL, cell=cell, projection=_SKIP)
+        if any(d.get("nominal") for d in docs):
+            return CellModel.from_cell_model(docs)
+    model = _paper_model(store, cell)
+    if source == "cell_model":
+        model.warnings.append("no cell model in the store yet (the statistics service writes it from the stored "
+                              "results): planned with the paper's durations and synergies")
+    return model
+
+
+def _paper_model(store: st.Store, cell: str | None) -> CellModel:
     durations = store.find(st.TASK_DURATIONS, cell=cell, projection=_SKIP)
     if not durations:
         raise PlanningError(f"no task durations in the store for cell {cell or store.cfg.cell!r}: import them "
                             f"(hrc import) or learn them (hrc experiment learn)")
     synergies = store.find(st.TASK_SYNERGIES, cell=cell, projection=_SKIP)
-    return CellModel.from_documents(durations, synergies)
+    model = CellModel.from_documents(durations, synergies)
+    model.info = {"source": "paper"}
+    return model
 
 
 def plan_document(plan_dict: dict[str, Any], plan_id: str) -> dict[str, Any]:

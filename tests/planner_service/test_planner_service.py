@@ -20,7 +20,11 @@ def executed(store, recipe: str) -> float:
 
 def test_solve_query_reads_the_model_from_the_store(stack):
     text = goal_yaml()  # the authors' mosaic-24 goal YAML, as text
-    base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})
+    # no cell model in this store (no statistics service): the paper's collections, and the plan says so
+    default = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})
+    assert any("no cell model" in w for w in default["planner"]["warnings"])
+    assert default["planner"]["model"] == {"source": "paper"} and "prediction" not in default["planner"]
+    base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "paper"})
     schemas.validate("plan", base)
     assert len(base["tasks"]) == 24 and base["plan_id"].startswith("p-")
     # durations come from the store: the robot's orange pick is planned at the stored 0.5 s
@@ -29,7 +33,7 @@ def test_solve_query_reads_the_model_from_the_store(stack):
     assert base["planner"]["mode"] == "baseline" and base["planner"]["goal"]["tasks"]
     stored = stack.store.find(st.PLANS, {"plan_id": base["plan_id"]})
     assert len(stored) == 1 and stored[0]["tasks"] == base["tasks"]
-    syn = stack.solve({"goal": text, "mode": "synergy", "time_limit": 1})
+    syn = stack.solve({"goal": text, "mode": "synergy", "time_limit": 1, "model": "paper"})
     assert any("no synergies" in w for w in syn["planner"]["warnings"])
 
     # with synergies in the store, the synergy plan uses them and beats the baseline under the model
@@ -37,16 +41,49 @@ def test_solve_query_reads_the_model_from_the_store(stack):
     try:
         for d in docs:
             stack.store.upsert(st.TASK_SYNERGIES, d)
-        base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})
+        base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "paper"})
         syn = stack.solve({"goal": json.dumps(cube_goal(4, 4, 0)), "mode": "synergy",
-                           "time_limit": 1.5})
+                           "time_limit": 1.5, "model": "paper"})
         assert "warnings" not in syn["planner"] and len(syn["tasks"]) == 16
-        syn24 = stack.solve({"goal": text, "mode": "synergy", "time_limit": 2})
+        syn24 = stack.solve({"goal": text, "mode": "synergy", "time_limit": 2, "model": "paper"})
         print(f"mosaic-24 on the stored model: baseline predicted {base['planner']['predicted_makespan']:.2f} s, "
               f"synergy {syn24['planner']['predicted_makespan']:.2f} s")
         assert syn24["planner"]["predicted_makespan"] < base["planner"]["predicted_makespan"]
     finally:
         stack.store[st.TASK_SYNERGIES].delete_many({"cell": stack.store.cfg.cell})
+
+
+def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
+    """With a cell model in the store the planner uses it by default: nominal durations, rate synergies and
+    a predicted mean and 90 % interval for one run; model=paper still plans from the authors' collections."""
+    from harness import SAFETY_AREAS
+    from services.runtime import extjson
+    from services.statistics import fit
+
+    model = fit(extjson.read_documents(SAFETY_AREAS / "task_results.json"), "robust").cell_model
+    nominal = {(d["agent"], d["name"]): d["nominal"] for d in model}
+    try:
+        stack.store.replace_all(st.CELL_MODEL, [{**d, "results": 1224, "updated": 1.7e9} for d in model])
+        syn = stack.solve({"goal": goal_yaml(), "mode": "synergy", "time_limit": 2})
+        report = syn["planner"]
+        assert report["model"] == {"source": "cell_model", "results": 1224} and "warnings" not in report
+        p = report["prediction"]
+        assert p["level"] == 0.9 and p["samples"] == 1000
+        assert p["interval"][0] < p["mean"] < p["interval"][1] and p["point"] == pytest.approx(report["predicted_makespan"])
+        base = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1})
+        orange = next(t for t in base["tasks"] if t["name"] == "pick_orange_box")
+        # a baseline plans with the nominal durations (no coupling) and predicts with the whole model
+        assert orange["t_end_planned"] - orange["t_start_planned"] >= nominal[(ROBOT, "pick_orange_box")] - 1e-6
+        # the synergy plan is the candidate with the lowest predicted mean, its own baseline plan among them
+        assert "baseline" in report["candidates"]
+        assert report["source"] == min(report["candidates"], key=report["candidates"].get)
+        paper = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1, "model": "paper"})
+        assert paper["planner"]["model"] == {"source": "paper"}
+        with pytest.raises(RemoteError) as exc:
+            stack.solve({"goal": goal_yaml(), "model": "tea_leaves"})
+        assert exc.value.code == "invalid" and "model" in exc.value.reason
+    finally:
+        stack.store[st.CELL_MODEL].delete_many({"cell": stack.store.cfg.cell})
 
 
 @pytest.mark.parametrize("request_, code, needle", [
