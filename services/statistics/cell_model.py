@@ -63,6 +63,7 @@ PRIOR_LOG_CV = (math.log(0.1), 1.5)
 PRIOR_LOG_LOSS_CV = (math.log(0.2), 1.0)    # on log ω
 PRIOR_OUTLIER_SHARE = (1.0, 19.0)           # Beta on ε (mean 5 %)
 PRIOR_OUTLIER_SCALE = (math.log(9.0), 1.5)  # on κ = log(c - 1): the wide part ~10x the narrow one
+MAX_STEP = 2.0                              # longest BFGS step in any (log) parameter
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
 
 TaskKey = tuple[str, str]
@@ -136,6 +137,7 @@ class _Stack:
         seg0 = np.r_[0, np.cumsum(segs)[:-1]]
         self.n = int(rows.sum())
         self.row_task = np.repeat(np.arange(self.T), rows)
+        self.rows_per_task = rows.astype(np.float64)
         self.idle = np.concatenate([d.idle for d in designs]) if designs else np.zeros(0)
         self.seg_row = np.concatenate([d.seg_row + r0 for d, r0 in zip(designs, row0)]).astype(np.int64)
         self.seg_len = np.concatenate([d.seg_len for d in designs])
@@ -144,6 +146,8 @@ class _Stack:
         self.incidence_t = self.incidence.T.tocsr()
         end_seg = np.concatenate([np.where(d.end_seg >= 0, d.end_seg + s0, -1) for d, s0 in zip(designs, seg0)])
         self.end_seg = end_seg[end_seg >= 0].astype(np.int64)
+        self.end_task = self.row_task[self.seg_row[self.end_seg]]
+        self.theta_task = np.repeat(np.arange(self.T), self.ps)
         self.coupled = np.bincount(self.seg_row, weights=self.seg_len, minlength=self.n)
         self.coupled2 = self.coupled * self.coupled
         self.m0 = np.log(np.maximum(medians, 1e-6))
@@ -168,41 +172,56 @@ class _Stack:
     def _scalars(self, x: np.ndarray) -> np.ndarray:
         return x[self.P:].reshape(N_SCALARS, self.T)
 
-    def _rows(self, x: np.ndarray):
-        mu, lam, log_om, a, kappa = (v[self.row_task] for v in self._scalars(x))
-        work, loss = self.work_and_loss(x[:self.P])
-        res = work - np.exp(mu)
-        v = np.exp(2 * lam) + np.exp(2 * log_om) * self.coupled2
-        log_c = np.logaddexp(0.0, kappa)
+    def _rows(self, x: np.ndarray, rate: np.ndarray | None = None):
+        """Per row: residual, narrow variance, share of the narrow part, log likelihood; per task: 1/c²."""
+        mu, lam, log_om, a, kappa = self._scalars(x)
+        rt = self.row_task
+        log_c = np.logaddexp(0.0, kappa)                       # the mixture's constants, per task
+        base1 = (-np.logaddexp(0.0, a))[rt]                    # log(1 - ε)
+        base2 = (-np.logaddexp(0.0, -a) - log_c)[rt]           # log ε - log c
+        ic2 = np.exp(-2 * log_c)
+        if self.P:
+            if rate is None:
+                rate = self.rates(x[:self.P])[0]
+            work = self.idle + np.bincount(self.seg_row, weights=self.seg_len * rate, minlength=self.n)
+        else:
+            work = self.idle
+        res = work - np.exp(mu)[rt]
+        v = np.exp(2 * lam)[rt] + np.exp(2 * log_om)[rt] * self.coupled2
         res2v = res * res / v
         half_log_v = 0.5 * np.log(v)
-        l1 = -np.logaddexp(0.0, a) - half_log_v - 0.5 * res2v
-        l2 = -np.logaddexp(0.0, -a) - half_log_v - log_c - 0.5 * res2v * np.exp(-2 * log_c)
+        l1 = base1 - half_log_v - 0.5 * res2v
+        l2 = base2 - half_log_v - 0.5 * res2v * ic2[rt]
         ll = np.logaddexp(l1, l2)
-        return res, v, np.exp(l1 - ll), ll, log_c
+        return res, v, np.exp(l1 - ll), ll, ic2
 
     def narrow_share(self, x: np.ndarray) -> np.ndarray:
         """Per row: the posterior probability that it belongs to the narrow part."""
         return self._rows(x)[2]
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        values, grad = self.evaluate(x)
+        return float(values.sum()), grad
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per task: the negative log posterior; and the gradient of their sum (blocks per task)."""
         P, T = self.P, self.T
         theta = x[:P]
         mu, lam, log_om, a, kappa = self._scalars(x)
-        res, v, gam, ll_rows, log_c = self._rows(x)
+        rate, free = self.rates(theta) if P else (None, None)
+        res, v, gam, ll_rows, ic2_task = self._rows(x, rate)
         rt = self.row_task
         eps = 1.0 / (1.0 + np.exp(-a))
-        ic2 = np.exp(-2 * log_c)
+        ic2 = ic2_task[rt]
         wide = 1.0 - gam
         mix = gam + wide * ic2
         res2v = res * res / v
         d_res = -res / v * mix                       # d ll / d r_e
         d_v = 0.5 / v * (res2v * mix - 1.0)          # d ll / d v_e
         grad = np.zeros_like(x)
-        log_jac = 0.0
+        log_jac = np.zeros(T)
         if P:
-            rate, free = self.rates(theta)
-            log_jac = float(np.log(rate[self.end_seg]).sum())
+            log_jac = np.bincount(self.end_task, weights=np.log(rate[self.end_seg]), minlength=T)
             seg_w = d_res[self.seg_row] * self.seg_len * rate * free
             ends = np.bincount(self.end_seg, weights=free[self.end_seg], minlength=seg_w.size)
             grad[:P] = -(self.incidence_t @ (seg_w + ends))
@@ -214,7 +233,7 @@ class _Stack:
         g[0] = np.exp(mu) * per_task(d_res)
         g[1] = -per_task(d_v * 2.0 * np.exp(2 * lam[rt]))
         g[2] = -per_task(d_v * 2.0 * np.exp(2 * log_om[rt]) * self.coupled2)
-        g[3] = -(per_task(wide) - per_task(np.ones_like(wide)) * eps)
+        g[3] = -(per_task(wide) - self.rows_per_task * eps)
         g[4] = -per_task(wide * (res2v * ic2 - 1.0)) / (1.0 + np.exp(-kappa))
         # priors
         c0, sc = PRIOR_LOG_CV
@@ -222,17 +241,17 @@ class _Stack:
         b1, b2 = PRIOR_OUTLIER_SHARE
         k0, sk = PRIOR_OUTLIER_SCALE
         dev_cv = lam - mu - c0
-        lp = -float(theta @ theta) / (2 * PRIOR_LOG_S_SD ** 2) - float(((mu - self.m0) ** 2).sum()) / (2 * PRIOR_LOG_W_SD ** 2) \
-            - float((dev_cv ** 2).sum()) / (2 * sc ** 2) - float(((log_om - o0) ** 2).sum()) / (2 * so ** 2) \
-            - float((b1 * np.logaddexp(0.0, -a) + b2 * np.logaddexp(0.0, a)).sum()) \
-            - float(((kappa - k0) ** 2).sum()) / (2 * sk ** 2)
+        lp = -np.bincount(self.theta_task, weights=theta * theta, minlength=T) / (2 * PRIOR_LOG_S_SD ** 2) \
+            - (mu - self.m0) ** 2 / (2 * PRIOR_LOG_W_SD ** 2) - dev_cv ** 2 / (2 * sc ** 2) \
+            - (log_om - o0) ** 2 / (2 * so ** 2) - (b1 * np.logaddexp(0.0, -a) + b2 * np.logaddexp(0.0, a)) \
+            - (kappa - k0) ** 2 / (2 * sk ** 2)
         grad[:P] += theta / PRIOR_LOG_S_SD ** 2
         g[0] += (mu - self.m0) / PRIOR_LOG_W_SD ** 2 - dev_cv / sc ** 2
         g[1] += dev_cv / sc ** 2
         g[2] += (log_om - o0) / so ** 2
         g[3] += -(b1 * (1.0 - eps) - b2 * eps)
         g[4] += (kappa - k0) / sk ** 2
-        return -(float(ll_rows.sum()) + log_jac + lp), grad
+        return -(per_task(ll_rows) + log_jac + lp), grad
 
     def start(self, designs: list[_Design], warm: list[np.ndarray | None]) -> np.ndarray:
         x = np.zeros(self.P + N_SCALARS * self.T)
@@ -254,37 +273,87 @@ class _Stack:
         return x
 
     def map(self, x0: np.ndarray, starts: int = 2) -> np.ndarray:
-        """MAP of every task, one L-BFGS per task on its own slice of the stack. The posterior can have
-        two modes where the law fits a pair badly (its strong slowdowns as the rate, or as outliers of
-        a weak one), so with starts=2 it also starts from the least-squares rates and keeps the better."""
-        x = x0.copy()
-        for t, idx in enumerate(self.local):
-            one = self.single(t)
-            begin = [x0[idx]]
-            if starts > 1 and self.ps[t]:
-                other = x0[idx].copy()
-                other[:self.ps[t]] = np.clip(self._designs[t].start(), math.log(1 / 20), math.log(5))
-                begin.append(other)
-            runs = [optimize.minimize(one, b, jac=True, method="L-BFGS-B",
-                                      options={"maxiter": 5000, "ftol": 1e-12, "gtol": 1e-6}) for b in begin]
-            x[idx] = min(runs, key=lambda r: r.fun).x
+        """MAP of every task. The posterior can have two modes where the law fits a pair badly (its strong
+        slowdowns as the rate, or as outliers of a weak one), so with starts=2 it also starts from the
+        least-squares rates and keeps, per task, the better."""
+        x, f = self.bfgs(x0)
+        if starts > 1 and self.P:
+            other = x0.copy()
+            for t, d in enumerate(self._designs):
+                if self.ps[t]:
+                    other[self.local[t][:self.ps[t]]] = np.clip(d.start(), math.log(1 / 20), math.log(5))
+            x2, f2 = self.bfgs(other)
+            for t, idx in enumerate(self.local):
+                if f2[t] < f[t]:
+                    x[idx] = x2[idx]
         return x
 
     def refine(self, x0: np.ndarray, hinv: list[np.ndarray]) -> np.ndarray:
-        """MAP from a warm start: BFGS per task, starting from the last fit's inverse Hessian (after a
-        few new results the posterior barely moves, so its curvature still holds: a few iterations)."""
+        """MAP from a warm start and the last fit's inverse Hessians (after a few new results the
+        posterior barely moves, so its curvature still holds: a few iterations)."""
+        return self.bfgs(x0, hinv)[0]
+
+    def bfgs(self, x0: np.ndarray, hinv: list[np.ndarray] | None = None, maxiter: int = 300
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """BFGS on every task at once: one stacked evaluation moves all of them, each with its own
+        backtracking line search and inverse-Hessian estimate (started from the Hessian at x0, or from
+        `hinv`, the last fit's). Returns the minimiser and the per-task values there."""
         x = x0.copy()
-        for t, idx in enumerate(self.local):
-            h = 0.5 * (hinv[t] + hinv[t].T)
-            x[idx] = optimize.minimize(self.single(t), x0[idx], jac=True, method="BFGS",
-                                       options={"hess_inv0": h, "gtol": 1e-6, "maxiter": 2000}).x
-        return x
+        f, g = self.evaluate(x)
+        if hinv is None:
+            hinv = self.laplace(x, floor=1e-3)
+        hinv = [0.5 * (h + h.T) for h in hinv]
+        active = np.ones(self.T, dtype=bool)
+        for _ in range(maxiter):
+            d = np.zeros_like(x)
+            slope = np.zeros(self.T)
+            for t in np.flatnonzero(active):
+                idx = self.local[t]
+                step = -hinv[t] @ g[idx]
+                if not g[idx] @ step < 0:  # lost its curvature: steepest descent, scaled
+                    hinv[t] = np.eye(idx.size) / max(1.0, float(np.abs(g[idx]).max()))
+                    step = -hinv[t] @ g[idx]
+                longest = float(np.abs(step).max())
+                if longest > MAX_STEP:  # a trust region: parameters are logs, e^2 is a long way
+                    step *= MAX_STEP / longest
+                d[idx], slope[t] = step, g[idx] @ step
+            alpha = np.ones(self.T)
+            accepted = ~active
+            x_new, f_new, g_new = x.copy(), f.copy(), g.copy()
+            for _ in range(40):
+                trial = x_new.copy()
+                for t in np.flatnonzero(~accepted):
+                    trial[self.local[t]] = x[self.local[t]] + alpha[t] * d[self.local[t]]
+                f_try, g_try = self.evaluate(trial)
+                ok = ~accepted & (f_try <= f + 1e-4 * alpha * slope)
+                for t in np.flatnonzero(ok):
+                    idx = self.local[t]
+                    x_new[idx], f_new[t], g_new[idx] = trial[idx], f_try[t], g_try[idx]
+                accepted |= ok
+                if accepted.all():
+                    break
+                alpha[~accepted] *= 0.5
+            for t in np.flatnonzero(active):
+                idx = self.local[t]
+                if not accepted[t] or f[t] - f_new[t] <= 1e-12 * max(1.0, abs(f[t])) \
+                        or np.abs(g_new[idx]).max() < 1e-7 * max(1.0, abs(f_new[t])):
+                    active[t] = False
+                    continue
+                s_, y_ = x_new[idx] - x[idx], g_new[idx] - g[idx]
+                sy = float(s_ @ y_)
+                if sy > 1e-12:
+                    v = np.eye(idx.size) - np.outer(s_, y_) / sy
+                    hinv[t] = v @ hinv[t] @ v.T + np.outer(s_, s_) / sy
+            x, f, g = x_new, f_new, g_new
+            if not active.any():
+                break
+        return x, f
 
     def single(self, t: int) -> "_Stack":
         """Task t alone (its parameters in local order)."""
         return _Stack([self._designs[t]], self._medians[t:t + 1])
 
-    def laplace(self, x: np.ndarray) -> list[np.ndarray]:
+    def laplace(self, x: np.ndarray, floor: float = 1e-9) -> list[np.ndarray]:
         """Per task: the covariance of its local parameters (inverse Hessian). The tasks are independent,
         so one central difference moves the k-th parameter of every task at once."""
         width = int(self.ps.max(initial=0)) + N_SCALARS
@@ -305,7 +374,7 @@ class _Stack:
             w, v = np.linalg.eigh(0.5 * (h + h.T))
             # A flat direction (a column seen once, a task never alone) still has its prior's curvature;
             # the guard only keeps rounding from making the covariance indefinite.
-            out.append((v / np.maximum(w, 1e-9 * max(1.0, float(w.max(initial=1.0))))) @ v.T)
+            out.append((v / np.maximum(np.abs(w), floor * max(1.0, float(np.abs(w).max(initial=1.0))))) @ v.T)
         return out
 
 

@@ -15,3 +15,6 @@ class StatisticsConfig(RuntimeConfig):
     statistics_schedule: float = Field(0.0, ge=0, description="s between full recomputes from the store (0: off)")
     statistics_cell_model: bool = Field(True, description="keep the cell model (method robust, collection "
                                                           "cell_model) current from every stored result")
+    statistics_cell_model_interval: float = Field(2.0, ge=0, description="s at least between two refits of the "
+                                                                         "cell model while results stream in (a "
+                                                                         "result after a quiet spell is fitted at once)")

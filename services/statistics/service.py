@@ -6,8 +6,9 @@ Incremental updates serve `paper` and `bayes` without outlier removal; for `rate
 outlier removal each change triggers a (coalesced) batch refit from the store instead.
 
 The cell model (method robust, collection `cell_model`, what the planner plans with) is refitted
-after every coalesced change from the results held in memory, warm-started from the last fit, and
-only the tasks whose document changed are written.
+from the results held in memory, warm-started from the last fit, after a change but at most once per
+HRC_STATISTICS_CELL_MODEL_INTERVAL while results stream in (a refit costs far more CPU than the
+incremental update, and shares the machine with the cell); only the documents that changed are written.
 """
 from __future__ import annotations
 
@@ -52,6 +53,8 @@ class StatisticsService:
         self._seen: set[str] = set()
         self._columns: dict[str, list] = _empty_columns()  # every counted result, for the cell model
         self._model_fits: dict = {}  # (agent, task) -> the last cell-model fit (warm start)
+        self._model_fitted_at = -float("inf")  # monotonic time of the last cell-model refit
+        self._model_results = 0                # results it saw
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
         self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
         self._write_lock = threading.Lock()  # the writer loop and a recompute request both write
@@ -134,13 +137,22 @@ class StatisticsService:
         self._dirty.set()
 
     # -- writing the collections ----------------------------------------------------------
-    def _cell_model(self) -> list[dict[str, Any]] | None:
-        """The cell model of every result counted so far (warm-started from the last fit)."""
+    def _cell_model(self, force: bool = False) -> list[dict[str, Any]] | None:
+        """The cell model of every result counted so far (warm-started from the last fit); None when it
+        is off, there are no results, or the last refit was too recent (a later write is then scheduled)."""
         with self._lock:
             cols = {k: list(v) for k, v in self._columns.items()}
             n = len(self._seen)
         if not n or not (self.cfg.statistics_cell_model or self.method == ROBUST):
             return None
+        wait = self._model_fitted_at + self.cfg.statistics_cell_model_interval - time.monotonic()
+        if not force and wait > 0:
+            if n != self._model_results:
+                timer = threading.Timer(wait, self._dirty.set)
+                timer.daemon = True
+                timer.start()
+            return None
+        self._model_fitted_at, self._model_results = time.monotonic(), n
         table = ResultTable.from_arrays(cols["agent"], cols["name"], cols["recipe"], cols["t_start"], cols["t_end"],
                                         [bool(x) for x in cols["outcome"]])
         pairs = table_pairs(table)
@@ -163,13 +175,13 @@ class StatisticsService:
         res = fit(docs, self.method, outliers=self.outliers, skip_invalid=True)
         return res.task_durations, res.task_synergies, len(docs)
 
-    def _write(self) -> dict[str, Any]:
+    def _write(self, force: bool = False) -> dict[str, Any]:
         with self._write_lock:
-            return self._write_locked()
+            return self._write_locked(force)
 
-    def _write_locked(self) -> dict[str, Any]:
+    def _write_locked(self, force: bool = False) -> dict[str, Any]:
         t0 = time.perf_counter()
-        model = self._cell_model()
+        model = self._cell_model(force or self.method == ROBUST)  # robust task_synergies are the cell model's
         durations, synergies, n = self._compute(model)
         written = [(st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)]
         if model is not None:
@@ -244,7 +256,7 @@ class StatisticsService:
             with self._lock:
                 self.method, self.outliers = method, outliers
             self._written.clear()  # a recompute on request compares with the store in full
-            return self._write()
+            return self._write(force=True)
         except st.StoreUnavailable:
             raise RequestError("unavailable", "document store unreachable") from None
 
