@@ -319,6 +319,9 @@ def evaluate(
                                               "t_end": round(ev.t_end[t.id], 4)} for t in p.tasks]}, indent=2))
         else:
             typer.echo(f"predicted makespan: {ev.makespan:.3f} s{_interval(prediction.to_dict() if prediction else None)}")
+            ends = [t.t_end_planned for t in p.tasks]
+            if any(ends):  # the plan's own schedule (the authors' solutions carry their planner's times)
+                typer.echo(f"  planned in the file: {max(ends) - min(t.t_start_planned for t in p.tasks):.3f} s")
             ends: dict[str, float] = {}
             for t in p.tasks:
                 ends[t.agent] = max(ends.get(t.agent, 0.0), ev.t_end[t.id])
