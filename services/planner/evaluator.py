@@ -9,7 +9,8 @@ Coupling (see ``model.py``): while the other agents run tasks j, task i progress
     r_i = Π_{j running on another agent} 1/s_ij
 
 i.e. 1/s_ij with one other agent busy on j, 1 when the others are idle; task i ends when its
-progress reaches d̂_i. Rates only change when a task starts or ends, so the simulation jumps from
+progress reaches d̂_i. Rates only change when a task starts or ends (or, with the cell model's phases,
+when a task enters its second phase: s depends on both tasks' phases), so the simulation jumps from
 event to event and is exact (no time step). With more than two agents the factors multiply (as in
 the statistics' rate and robust fits); the rate is kept at least ``min_rate`` so a task always
 finishes. With two agents this is exactly the duration law the CP-SAT solver optimises
@@ -62,14 +63,17 @@ class Deadlock(Exception):
 def simulate(sequences: Sequence[Sequence[int]], preds: Sequence[Sequence[int]], work: Sequence[float],
              coupling: Sequence[Sequence[float]], node: Sequence[int] | None = None,
              release: Sequence[float] | None = None, min_rate: float = 0.05,
-             coupled_extra: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
+             coupled_extra: Sequence[float] | None = None,
+             split: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
     """ASAP event simulation on task indices.
 
     ``sequences[a]``: agent a's tasks in order; ``preds[k]``: tasks that must end before k starts;
     ``work[k]``: d̂ of task k; ``coupling[u][v]`` = 1 - 1/s between coupling nodes u, v (0 for the same
     agent); ``node[k]``: task k's coupling node (default k); ``coupled_extra[k]``: work task k needs
     besides per second it runs beside another agent's task (one execution's draw in a Monte Carlo
-    prediction; default 0). Returns (start, end) lists; raises Deadlock.
+    prediction; default 0). With ``split[k]`` (the cell model's phases) a task is in its second phase from
+    ``split[k]`` s after its start on, and ``coupling`` is over (node, phase): row/column 2·node + phase.
+    Returns (start, end) lists; raises Deadlock.
     """
     n = len(work)
     node = list(range(n)) if node is None else node
@@ -114,12 +118,22 @@ def simulate(sequences: Sequence[Sequence[int]], preds: Sequence[Sequence[int]],
             raise Deadlock(blocked)
         rates = []
         step = float("inf")
-        for k in running:
-            row = coupling[node[k]]
+        if split is None:
+            at = [node[k] for k in running]
+        else:  # (node, phase) of each running task; the next phase change is an event too
+            at = []
+            for k in running:
+                change = start[k] + split[k] - now
+                late = change <= _EPS
+                at.append(2 * node[k] + late)
+                if not late and change < step:
+                    step = change
+        for i, k in enumerate(running):
+            row = coupling[at[i]]
             r = 1.0
-            for j in running:
+            for m, j in enumerate(running):
                 if j != k:
-                    r *= 1.0 - row[node[j]]
+                    r *= 1.0 - row[at[m]]
             if coupled_extra is not None and len(running) > 1:
                 r -= coupled_extra[k]
             if r < min_rate:
@@ -144,6 +158,24 @@ def simulate(sequences: Sequence[Sequence[int]], preds: Sequence[Sequence[int]],
             if current[a] >= 0 and done[current[a]]:
                 current[a] = -1
     return start, end
+
+
+def model_coupling(keys: Sequence[tuple[str, str]], model: CellModel) -> tuple[list[list[float]], list[float] | None]:
+    """The simulator's coupling for nodes (agent, name) and, with the cell model's phases, each node's split:
+    then the matrix is over (node, phase) pairs, 2·node + phase (1 - 1/s of that phase pair; a pair
+    without phases has its s in all four)."""
+    agents, names = [a for a, _ in keys], [n for _, n in keys]
+    base = coupling_matrix(agents, names, model)
+    if not model.phase_split:
+        return base.tolist(), None
+    n = len(keys)
+    out = np.repeat(np.repeat(base, 2, axis=0), 2, axis=1)
+    for u in range(n):
+        for v in range(n):
+            cells = model.phases.get((agents[u], names[u], agents[v], names[v])) if agents[u] != agents[v] else None
+            if cells is not None:
+                out[2 * u:2 * u + 2, 2 * v:2 * v + 2] = (1.0 - 1.0 / np.asarray(cells)).reshape(2, 2)
+    return out.tolist(), [model.phase_split.get(k, float("inf")) for k in keys]
 
 
 def coupling_matrix(agents: Sequence[str], names: Sequence[str], model: CellModel) -> np.ndarray:
@@ -188,10 +220,13 @@ def prepare(plan: Plan, model: CellModel) -> Prepared:
 
 def run_prepared(plan: Plan, prep: Prepared, work: Sequence[float], coupling: Sequence[Sequence[float]],
                  release: Sequence[float] | None = None, min_rate: float = 0.05,
-                 coupled_extra: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
+                 coupled_extra: Sequence[float] | None = None,
+                 node_split: Sequence[float] | None = None) -> tuple[list[float], list[float]]:
     """simulate() for a prepared plan; a deadlock becomes a PlanningError naming the tasks."""
+    split = None if node_split is None else [node_split[u] for u in prep.node]
     try:
-        return simulate(prep.sequences, prep.preds, work, coupling, prep.node, release, min_rate, coupled_extra)
+        return simulate(prep.sequences, prep.preds, work, coupling, prep.node, release, min_rate, coupled_extra,
+                        split)
     except Deadlock as exc:
         tasks = plan.tasks
         raise PlanningError("plan deadlocks: " + "; ".join(
@@ -206,9 +241,9 @@ def evaluate_plan(plan: Plan, model: CellModel, *, hold_to_planned: bool = False
     if not tasks:
         return Evaluation(0.0, {}, {})
     prep = prepare(plan, model)
-    coupling = coupling_matrix([a for a, _ in prep.keys], [n for _, n in prep.keys], model).tolist()
+    coupling, node_split = model_coupling(prep.keys, model)
     release = [t.t_start_planned for t in tasks] if hold_to_planned else None
-    start, end = run_prepared(plan, prep, prep.work, coupling, release, min_rate)
+    start, end = run_prepared(plan, prep, prep.work, coupling, release, min_rate, node_split=node_split)
     ids = [t.id for t in tasks]
     return Evaluation(makespan=max(end), t_start=dict(zip(ids, start)), t_end=dict(zip(ids, end)))
 

@@ -68,7 +68,7 @@ class TaskPosterior:
     outlier_scale times wider with probability outlier_share)."""
 
     columns: list[tuple[str, str]]   # (concurrent agent, concurrent task) of each s, in order
-    mean: np.ndarray
+    mean: np.ndarray                 # log W, then per column its s (or its four phase pairs' s), in log
     cov: np.ndarray
     spread: float = 0.0
     loss_cv: float = 0.0
@@ -81,6 +81,9 @@ class CellModel:
     durations: dict[tuple[str, str], float]
     synergies: dict[SynergyKey, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    phases: dict[SynergyKey, tuple[float, float, float, float]] = field(default_factory=dict)  # s by phase pair
+    phase_split: dict[tuple[str, str], float] = field(default_factory=dict)  # s from a task's start to its 2nd phase
+    expected: dict[tuple[str, str], float] = field(default_factory=dict)  # the paper's d̂ beside a cell model
     posterior: dict[tuple[str, str], TaskPosterior] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)  # what the plan report says of the model: source, results
 
@@ -137,12 +140,16 @@ class CellModel:
         return cls.from_documents(dur, syn)
 
     @classmethod
-    def from_cell_model(cls, docs: Iterable[Mapping[str, Any]]) -> "CellModel":
+    def from_cell_model(cls, docs: Iterable[Mapping[str, Any]],
+                        duration_docs: Iterable[Mapping[str, Any]] = ()) -> "CellModel":
         """From cell_model documents (schemas/cell_model.schema.json); tasks without a nominal
-        duration (no successful execution yet) are left out."""
+        duration (no successful execution yet) are left out. duration_docs (task_durations, optional)
+        give d̂ for plans that ignore coupling (``coupling_blind``)."""
         durations: dict[tuple[str, str], float] = {}
         synergy_docs: list[dict[str, Any]] = []
         posterior: dict[tuple[str, str], TaskPosterior] = {}
+        phases: dict[SynergyKey, tuple[float, float, float, float]] = {}
+        split: dict[tuple[str, str], float] = {}
         results = 0
         for k, doc in enumerate(docs):
             agent, name = doc.get("agent"), doc.get("name")
@@ -156,6 +163,16 @@ class CellModel:
                 raise PlanningError(f"cell model ({agent}, {name}): nominal must be positive, got {w!r}")
             durations[(agent, name)] = w
             syn = doc.get("synergies") or []
+            h = _number(doc.get("phase_split"))
+            with_phases = h is not None and all(isinstance(x.get("phases"), list) and len(x["phases"]) == 4 for x in syn)
+            if with_phases:
+                split[(agent, name)] = h
+                for x in syn:
+                    cells = [_number(v) for v in x["phases"]]
+                    if any(v is None or v <= 0 for v in cells):
+                        raise PlanningError(f"cell model ({agent}, {name}): phases must be positive numbers")
+                    phases[(agent, name, x.get("concurrent_agent"), x.get("concurrent_skill"))] = \
+                        tuple(max(MIN_SYNERGY, v) for v in cells)
             synergy_docs += [{"agent": agent, "agent_skill": name, "concurrent_agent": s.get("concurrent_agent"),
                               "concurrent_skill": s.get("concurrent_skill"), "synergy": s.get("synergy")} for s in syn]
             post = doc.get("posterior")
@@ -165,7 +182,8 @@ class CellModel:
                     cov = np.asarray(post.get("cov"), dtype=float)
                 except (TypeError, ValueError):
                     raise PlanningError(f"cell model ({agent}, {name}): posterior mean and cov must be numbers") from None
-                if mean.shape != (len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
+                per = 4 if with_phases else 1
+                if mean.shape != (per * len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
                     raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
                 cov = cov.reshape(mean.size, mean.size)
                 posterior[(agent, name)] = TaskPosterior(
@@ -177,7 +195,11 @@ class CellModel:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],
                                    synergy_docs)
-        model.posterior = posterior
+        model.posterior, model.phases, model.phase_split = posterior, phases, split
+        for d in duration_docs:
+            value = _number(d.get("expected_duration"))
+            if value is not None and value > 0 and isinstance(d.get("agent"), str) and isinstance(d.get("name"), str):
+                model.expected[(d["agent"], d["name"])] = value
         model.info = {"source": "cell_model", "results": results}
         return model
 
@@ -195,7 +217,7 @@ class CellModel:
         if isinstance(data, dict):
             if not isinstance(data.get("cell_model"), list):
                 raise PlanningError(f"{path}: no 'cell_model' list (fit with `hrc stats fit --method robust`)")
-            return cls.from_cell_model(data["cell_model"])
+            return cls.from_cell_model(data["cell_model"], data.get("task_durations") or ())
         try:
             return cls.from_cell_model(read_documents(path))
         except ExtJsonError as exc:
@@ -204,6 +226,19 @@ class CellModel:
     def without_synergies(self) -> "CellModel":
         return CellModel(durations=dict(self.durations), synergies={}, warnings=list(self.warnings),
                          info=dict(self.info))
+
+    def coupling_blind(self) -> "CellModel":
+        """What a plan that ignores coupling goes by: d̂ (the mean over all contexts) where known, else the
+        durations; synergies are kept for the not-neighbouring pairs (they do not enter the durations)."""
+        if not self.expected:
+            return self
+        return CellModel(durations={k: self.expected.get(k, d) for k, d in self.durations.items()},
+                         synergies=dict(self.synergies), warnings=list(self.warnings), info=dict(self.info))
+
+    def phases_of(self, agent: str, name: str, other_agent: str, other_name: str) -> tuple[float, float, float, float]:
+        """s by phase pair (this task before/after its split x the other's), its s in all four without phases."""
+        cells = self.phases.get((agent, name, other_agent, other_name))
+        return cells if cells is not None else (self.synergy(agent, name, other_agent, other_name),) * 4
 
     @property
     def source(self) -> str:

@@ -3,9 +3,14 @@
 Each sample draws, for every (agent, task) with a posterior in the cell model, its nominal duration
 W and synergies s jointly from the Laplace posterior (they are correlated: a task seldom done alone
 is known by W·s better than by either), then for every plan task one execution: work W + N(0, σ²)
-plus N(0, ω²) per second it runs beside another agent's task (both c times wider with probability
-ε, the contamination part). The evaluator runs the plan ASAP with those durations; the samples' mean is
-the predicted mean makespan and their 5 % and 95 % quantiles the 90 % interval for one run.
+plus N(0, ω²) per second it runs beside another agent's task. The evaluator runs the plan ASAP with
+those durations (the cell model's phases included); the samples' mean is the predicted mean makespan
+and their 5 % and 95 % quantiles the 90 % interval for one run.
+
+The contamination part of the cell model (a share ε of executions c times wider) is what made the fit
+robust to gross outliers: dropped parts, stops that have nothing to do with the other agent's task.
+Such an event is no part of the cell's regular spread, so the mean and the interval are those of a
+regular run, and `gross_share` says how likely a run has at least one: 1 - Π_k (1 - ε_k).
 Without a posterior (paper values) only the point prediction exists.
 
 Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.
@@ -17,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluator import coupling_matrix, prepare, run_prepared
+from .evaluator import model_coupling, prepare, run_prepared
 from .model import CellModel
 from .plan import Plan
 
@@ -35,11 +40,12 @@ class Prediction:
     level: float
     samples: int
     point: float
+    gross_share: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"mean": round(self.mean, 4), "std": round(self.std, 4),
                 "interval": [round(self.low, 4), round(self.high, 4)], "level": self.level,
-                "samples": self.samples, "point": round(self.point, 4)}
+                "samples": self.samples, "point": round(self.point, 4), "gross_share": round(self.gross_share, 4)}
 
 
 def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
@@ -54,21 +60,30 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
         return None
     prep = prepare(plan, model)
     keys = prep.keys
-    agents, names = [a for a, _ in keys], [n for _, n in keys]
-    base = coupling_matrix(agents, names, model)
-    point = max(run_prepared(plan, prep, prep.work, base.tolist())[1])
+    agents = [a for a, _ in keys]
+    coupling0, node_split = model_coupling(keys, model)
+    base = np.array(coupling0)
+    point = max(run_prepared(plan, prep, prep.work, coupling0, node_split=node_split)[1])
     rng = np.random.default_rng(seed)
     n_nodes = len(keys)
     post = [model.posterior.get(k) for k in keys]
-    # per node: which coupling columns its posterior's synergies fill
+    # per node: the coupling entries its posterior's synergies fill (rows, columns) and from which draw
     slots = []
     for u, p in enumerate(post):
-        if p is None:
-            slots.append(([], []))
-            continue
-        col_of = {c: i for i, c in enumerate(p.columns)}
-        vs = [v for v in range(n_nodes) if agents[v] != agents[u] and keys[v] in col_of]
-        slots.append((vs, [col_of[keys[v]] for v in vs]))
+        rows, cols, draw = [], [], []
+        if p is not None:
+            col_of = {c: i for i, c in enumerate(p.columns)}
+            for v in range(n_nodes):
+                if agents[v] == agents[u] or keys[v] not in col_of:
+                    continue
+                c = col_of[keys[v]]
+                if node_split is None:
+                    rows.append(u), cols.append(v), draw.append(1 + c)
+                else:  # (this phase, the other's) -> cell 4c + 2·this + other
+                    for pu in (0, 1):
+                        for pv in (0, 1):
+                            rows.append(2 * u + pu), cols.append(2 * v + pv), draw.append(1 + 4 * c + 2 * pu + pv)
+        slots.append((np.array(rows, dtype=int), np.array(cols, dtype=int), np.array(draw, dtype=int)))
     # the posterior draws of every task the model knows, in a fixed order (common to all plans)
     drawn = {k: p.mean + rng.standard_normal((samples, p.mean.size)) @ _sqrt_cov(p.cov).T
              for k, p in sorted(model.posterior.items())}
@@ -80,11 +95,9 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     task_post = [post[prep.node[k]] for k in range(n_tasks)]
     sigma = np.array([p.spread if p else 0.0 for p in task_post])
     omega = np.array([p.loss_cv if p else 0.0 for p in task_post])
-    wide = np.array([[p.outlier_share if p else 0.0 for p in task_post]])
-    scale = np.array([p.outlier_scale if p else 1.0 for p in task_post])
-    widen = np.where(rng.random((samples, n_tasks))[:, by_id] < wide, scale, 1.0)
-    noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma * widen
-    extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega * widen
+    gross = 1.0 - float(np.prod([1.0 - p.outlier_share for p in task_post if p]))
+    noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
+    extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
     fixed = np.empty(n_nodes)   # d̂ of the nodes without a posterior
     fixed[prep.node] = prep.work
     makespans = np.empty(samples)
@@ -95,12 +108,14 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
             if d is None:
                 continue
             w_node[u] = np.exp(d[i, 0])
-            if slots[u][0]:
-                coupling[u, slots[u][0]] = 1.0 - np.exp(-d[i, 1:][slots[u][1]])
+            rows, cols, draw = slots[u]
+            if rows.size:
+                coupling[rows, cols] = 1.0 - np.exp(-d[i, draw])
         w_task = w_node[prep.node]
         work = np.maximum(w_task + noise[i], MIN_WORK * w_task)
-        makespans[i] = max(run_prepared(plan, prep, work.tolist(), coupling.tolist(), coupled_extra=extra[i].tolist())[1])
+        makespans[i] = max(run_prepared(plan, prep, work.tolist(), coupling.tolist(), coupled_extra=extra[i].tolist(),
+                                        node_split=node_split)[1])
     tail = (1.0 - level) / 2.0
     low, high = np.quantile(makespans, [tail, 1.0 - tail])
     return Prediction(float(makespans.mean()), float(makespans.std(ddof=1)) if samples > 1 else 0.0, float(low),
-                      float(high), level, samples, float(point))
+                      float(high), level, samples, float(point), gross)

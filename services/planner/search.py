@@ -19,7 +19,7 @@ import random
 import time
 from dataclasses import dataclass, field
 
-from .evaluator import Deadlock, coupling_matrix, simulate
+from .evaluator import Deadlock, model_coupling, simulate
 from .model import CellModel
 from .problem import ProblemTask, descendants, followers, interchangeable_groups
 
@@ -57,7 +57,7 @@ class SequenceSearch:
         nodes: dict[tuple[str, str], int] = {}
         self.node_of = [{a: nodes.setdefault((a, n), len(nodes)) for a, n in t.options.items()} for t in tasks]
         keys = list(nodes)
-        self.coupling = coupling_matrix([a for a, _ in keys], [n for _, n in keys], model).tolist()
+        self.coupling, self.node_split = model_coupling(keys, model)
         self.goal_preds = [[self.index[p] for p in t.precedence] for t in tasks]
         kind: dict[str, int] = {}
         for g, members in enumerate(interchangeable_groups(tasks)):
@@ -117,7 +117,8 @@ class SequenceSearch:
         work = [tasks[k].seconds[assign[k]] for k in range(self.n)]
         node = [self.node_of[k][assign[k]] for k in range(self.n)]
         try:
-            start, end = simulate(sequences, preds, work, self.coupling, node)
+            split = None if self.node_split is None else [self.node_split[u] for u in node]
+            start, end = simulate(sequences, preds, work, self.coupling, node, split=split)
         except Deadlock:
             return None
         ids = [t.id for t in tasks]

@@ -489,7 +489,10 @@ def solve_goal(
     if num_workers < 1:
         raise PlanningError("num_workers must be at least 1")
     t0 = time.monotonic()
-    tasks = prepare_tasks(goal, model)
+    # Without coupling a task's best duration estimate is its mean over the contexts it ran in (the
+    # authors' d̂), not its duration alone: baseline and not-neighbouring plans use d̂ where the model has it.
+    planning = model if mode == "synergy" else model.coupling_blind()
+    tasks = prepare_tasks(goal, planning)
     pairs: list[tuple[str, str]] = []
     if mode == "not-neighbouring":
         pairs = list(avoid_pairs) if avoid_pairs is not None else (
@@ -526,7 +529,7 @@ def solve_goal(
         else:
             builder = None
     else:
-        builder = _Builder(tasks, model, mode, time_unit, pairs)
+        builder = _Builder(tasks, planning, mode, time_unit, pairs)
         decoded = None
 
     if builder is not None:

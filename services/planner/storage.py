@@ -32,7 +32,7 @@ def load_model(store: st.Store, cell: str | None = None, source: str = "cell_mod
     if source == "cell_model":
         docs = store.find(st.CELL_MODEL, cell=cell, projection=_SKIP)
         if any(d.get("nominal") for d in docs):
-            return CellModel.from_cell_model(docs)
+            return CellModel.from_cell_model(docs, store.find(st.TASK_DURATIONS, cell=cell, projection=_SKIP))
     model = _paper_model(store, cell)
     if source == "cell_model":
         model.warnings.append("no cell model in the store yet (the statistics service writes it from the stored "

@@ -26,7 +26,8 @@ Likelihood of the observed end times (as in rate.py): the map from works to end 
 triangular in time with dW_e/dt_end = ρ at e's end, so
     log p = Σ_e log mix(W_e(θ) - W_i) + log ρ_end,e.
 
-Priors: log s ~ N(0, 0.5²) (the authors' LogNormal(0, 0.5)), log W_i ~ N(log median duration, 1),
+Priors: log s ~ N(0, 0.5²) (the authors' LogNormal(0, 0.5)), log W_i ~ N(log of the first quartile of
+its durations (the executions least slowed by the others), 1),
 log(σ_i / W_i) ~ N(log 0.1, 1.5²), log ω_i ~ N(log 0.2, 1), ε_i ~ Beta(1, 19), log(c_i - 1) ~
 N(log 9, 1.5²). The prior keeps W_i and s determined for a task never seen alone (then only W_i·s
 is, and the posterior says so through their correlation).
@@ -58,12 +59,16 @@ from .synergy import CounterKey, outlier_mask
 METHOD = "robust"
 MIN_RATE = 0.05              # the planner's floor on a task's progress rate (evaluator min_rate)
 PRIOR_LOG_S_SD = 0.5         # the authors' LogNormal(0, 0.5) on s
-PRIOR_LOG_W_SD = 1.0         # around the median observed duration
+PRIOR_LOG_W_SD = 1.0         # around the first quartile of the observed durations (NOMINAL_QUANTILE)
+NOMINAL_QUANTILE = 0.25      # the faster executions are the ones least slowed by the others
 PRIOR_LOG_CV = (math.log(0.1), 1.5)
 PRIOR_LOG_LOSS_CV = (math.log(0.2), 1.0)    # on log ω
 PRIOR_OUTLIER_SHARE = (1.0, 19.0)           # Beta on ε (mean 5 %)
 PRIOR_OUTLIER_SCALE = (math.log(9.0), 1.5)  # on κ = log(c - 1): the wide part ~10x the narrow one
 MAX_STEP = 2.0                              # longest BFGS step in any (log) parameter
+PHASES = 4                                  # per column: (this task, the other) each before or after its split
+SPLIT = (0.25, 0.5)                         # a task's split: half (0.5) its durations' first quartile (0.25)
+PHASE_SCALE = 0.05                          # Cauchy scale of a phase pair's log s around its column's level
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
 
 TaskKey = tuple[str, str]
@@ -71,51 +76,64 @@ TaskKey = tuple[str, str]
 
 @dataclass
 class TaskFit:
-    """Posterior of one task: nominal duration, noise and the rates of its columns."""
+    """Posterior of one task: nominal duration, noise, and the rates of its columns, four per column
+    (phase of this task x phase of the other: before or after their splits)."""
 
-    columns: list[TaskKey]           # (agent, task) of the others, one per synergy
-    x: np.ndarray                    # MAP (θ_1..θ_p, log W, log σ, log ω, logit ε, κ): a warm start
+    columns: list[TaskKey]           # (agent, task) of the others
+    x: np.ndarray                    # MAP (θ̄_1..p, δ_1..4p, log W, log σ, log ω, logit ε, κ): a warm start
     local_cov: np.ndarray            # inverse Hessian over x
-    cov: np.ndarray                  # (1 + p, 1 + p) over (log W, log s_1..p)
+    cov: np.ndarray                  # (1 + 4p, 1 + 4p) over (log W, log s of each column's four phases)
     rows: int
     outliers: int                    # rows more likely in the wide part than in the narrow one
+    split: float                     # s from the start where this task's second phase begins
 
     @property
-    def p(self) -> int:
-        return len(self.columns)
+    def q(self) -> int:
+        return (1 + PHASES) * len(self.columns)
 
     @property
     def log_w(self) -> float:
-        return float(self.x[self.p])
+        return float(self.x[self.q])
 
     @property
     def log_s(self) -> np.ndarray:
-        return -self.x[:self.p]
+        """log s of every column's phases, (p, 4): [before/before, before/after, after/before, after/after]."""
+        p = len(self.columns)
+        return -(self.x[:p, None] + self.x[p:self.q].reshape(p, PHASES))
 
     @property
     def synergy(self) -> np.ndarray:
-        return np.exp(self.log_s)
+        """One s per column: the geometric mean of its phases'."""
+        return np.exp(self.log_s.mean(axis=1))
 
     @property
     def spread(self) -> float:
-        return math.exp(self.x[self.p + 1])
+        return math.exp(self.x[self.q + 1])
 
     @property
     def loss_cv(self) -> float:
-        return math.exp(self.x[self.p + 2])
+        return math.exp(self.x[self.q + 2])
 
     @property
     def outlier_share(self) -> float:
-        return 1.0 / (1.0 + math.exp(-self.x[self.p + 3]))
+        return 1.0 / (1.0 + math.exp(-self.x[self.q + 3]))
 
     @property
     def outlier_scale(self) -> float:
-        return 1.0 + math.exp(self.x[self.p + 4])
+        return 1.0 + math.exp(self.x[self.q + 4])
+
+    def phase_log_sd(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov)[1:], 0.0)).reshape(-1, PHASES)
+
+    def synergy_log_var(self) -> np.ndarray:
+        """Posterior variance of each column's mean log s over its phases."""
+        block = self.cov[1:, 1:]
+        return np.array([block[k:k + PHASES, k:k + PHASES].sum() / PHASES ** 2
+                         for k in range(0, PHASES * len(self.columns), PHASES)])
 
     def synergy_sd(self) -> list[float | None]:
-        v = np.diag(self.cov)[1:]
-        return [float(np.sqrt(np.expm1(x)) * np.exp(ls + x / 2)) if np.isfinite(x) and x > 0 else None
-                for ls, x in zip(self.log_s, v)]
+        return [float(np.sqrt(np.expm1(v)) * np.exp(m + v / 2)) if np.isfinite(v) and v > 0 else None
+                for m, v in zip(np.log(self.synergy), self.synergy_log_var())]
 
     def nominal_sd(self) -> float | None:
         v = self.cov[0, 0]
@@ -123,14 +141,28 @@ class TaskFit:
 
 
 class _Stack:
-    """The negative log posterior of every task at once. x = (θ of task 0, θ of task 1, …, then per
-    task log W, log σ, log ω, logit ε, κ as five vectors of length T); θ = log 1/s."""
+    """The negative log posterior of every task at once. x = (θ-part of task 0, of task 1, …, then per
+    task log W, log σ, log ω, logit ε, κ as five vectors of length T). A task's θ-part is (θ̄_c for its p
+    columns, then δ_c,ph for their four phases): the log rate (log 1/s) of column c in phase pair ph is
+    θ̄_c + δ_c,ph, with θ̄ ~ N(0, 0.5²) (the authors' prior on s) and δ ~ Cauchy(0, PHASE_SCALE): the
+    phases of a pair share its level unless the data say they differ, and then they may differ a lot
+    (a protective stop in one phase pair, nothing in the others)."""
 
     def __init__(self, designs: list[_Design], medians: np.ndarray):
         self.T = len(designs)
-        self.ps = np.array([d.incidence.shape[1] for d in designs], dtype=np.int64)
+        cols = np.array([d.incidence.shape[1] // PHASES for d in designs], dtype=np.int64)
+        self.ps = (1 + PHASES) * cols
         self.offsets = np.r_[0, np.cumsum(self.ps)[:-1]].astype(np.int64)
         self.P = int(self.ps.sum())
+        # cells (the incidence's columns) from the θ-parts; the prior variance of each θ-part entry
+        blocks, is_delta = [], []
+        for p in cols.tolist():
+            blocks.append(sparse.hstack([sparse.kron(sparse.eye(p), np.ones((PHASES, 1))), sparse.eye(PHASES * p)])
+                          if p else sparse.csr_matrix((0, 0)))
+            is_delta += [False] * p + [True] * (PHASES * p)
+        self.expand = sparse.block_diag(blocks, format="csr") if self.P else sparse.csr_matrix((0, 0))
+        self.expand_t = self.expand.T.tocsr()
+        self.is_delta = np.array(is_delta, dtype=bool)
         rows = np.array([d.n for d in designs], dtype=np.int64)
         row0 = np.r_[0, np.cumsum(rows)[:-1]]
         segs = np.array([d.seg_row.size for d in designs], dtype=np.int64)
@@ -157,7 +189,7 @@ class _Stack:
         self.row_slices = [slice(int(r0), int(r0 + r)) for r0, r in zip(row0, rows)]
 
     def rates(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raw = np.exp(self.incidence @ theta)
+        raw = np.exp(self.incidence @ (self.expand @ theta))
         free = raw > MIN_RATE
         return np.where(free, raw, MIN_RATE), free
 
@@ -224,7 +256,7 @@ class _Stack:
             log_jac = np.bincount(self.end_task, weights=np.log(rate[self.end_seg]), minlength=T)
             seg_w = d_res[self.seg_row] * self.seg_len * rate * free
             ends = np.bincount(self.end_seg, weights=free[self.end_seg], minlength=seg_w.size)
-            grad[:P] = -(self.incidence_t @ (seg_w + ends))
+            grad[:P] = -(self.expand_t @ (self.incidence_t @ (seg_w + ends)))
 
         def per_task(values: np.ndarray) -> np.ndarray:
             return np.bincount(rt, weights=values, minlength=T)
@@ -241,11 +273,13 @@ class _Stack:
         b1, b2 = PRIOR_OUTLIER_SHARE
         k0, sk = PRIOR_OUTLIER_SCALE
         dev_cv = lam - mu - c0
-        lp = -np.bincount(self.theta_task, weights=theta * theta, minlength=T) / (2 * PRIOR_LOG_S_SD ** 2) \
+        g2 = PHASE_SCALE ** 2
+        prior_theta = np.where(self.is_delta, np.log1p(theta * theta / g2), theta * theta / (2 * PRIOR_LOG_S_SD ** 2))
+        lp = -np.bincount(self.theta_task, weights=prior_theta, minlength=T) \
             - (mu - self.m0) ** 2 / (2 * PRIOR_LOG_W_SD ** 2) - dev_cv ** 2 / (2 * sc ** 2) \
             - (log_om - o0) ** 2 / (2 * so ** 2) - (b1 * np.logaddexp(0.0, -a) + b2 * np.logaddexp(0.0, a)) \
             - (kappa - k0) ** 2 / (2 * sk ** 2)
-        grad[:P] += theta / PRIOR_LOG_S_SD ** 2
+        grad[:P] += np.where(self.is_delta, 2 * theta / (g2 + theta * theta), theta / PRIOR_LOG_S_SD ** 2)
         g[0] += (mu - self.m0) / PRIOR_LOG_W_SD ** 2 - dev_cv / sc ** 2
         g[1] += dev_cv / sc ** 2
         g[2] += (log_om - o0) / so ** 2
@@ -281,7 +315,9 @@ class _Stack:
             other = x0.copy()
             for t, d in enumerate(self._designs):
                 if self.ps[t]:
-                    other[self.local[t][:self.ps[t]]] = np.clip(d.start(), math.log(1 / 20), math.log(5))
+                    cells = np.clip(d.start(), math.log(1 / 20), math.log(5)).reshape(-1, PHASES)
+                    level = cells.mean(axis=1)
+                    other[self.local[t][:self.ps[t]]] = np.r_[level, (cells - level[:, None]).ravel()]
             x2, f2 = self.bfgs(other)
             for t, idx in enumerate(self.local):
                 if f2[t] < f[t]:
@@ -397,9 +433,25 @@ def fit_tasks(table: ResultTable, pairs: OverlapPairs, *, outliers: bool = False
         return _fit_tasks(table, pairs, outliers, seed, warm or {})
 
 
+def task_splits(table: ResultTable) -> np.ndarray:
+    """Per task code: where its second phase begins, s from its start: half the first quartile of its
+    successful durations (of all its durations if none succeeded), about half its duration alone."""
+    q, f = SPLIT
+    dur = table.duration
+    out = np.full(len(table.task_name), np.inf)
+    for code in range(len(table.task_name)):
+        mine = table.task == code
+        ok = mine & table.success
+        pick = dur[ok] if ok.any() else dur[mine]
+        if pick.size:
+            out[code] = f * float(np.quantile(pick, q))
+    return out
+
+
 def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: int,
                warm: dict[TaskKey, TaskFit]) -> dict[int, TaskFit]:
-    by_task = _designs(table, pairs)
+    split = task_splits(table)
+    by_task = _designs(table, pairs, split)
     ok = table.success
     codes = np.unique(table.task[ok]).tolist()
     if not codes:
@@ -413,7 +465,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         prev = warm.get(table.task_key(t))
         columns.append(cols)
         designs.append(design)
-        medians.append(float(np.median(dur)))
+        medians.append(float(np.quantile(dur, NOMINAL_QUANTILE)))
         starts.append(prev.x if prev is not None and prev.columns == cols else None)
     medians = np.array(medians)
     stack = _Stack(designs, medians)
@@ -436,13 +488,15 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     narrow = stack.narrow_share(x)
     out: dict[int, TaskFit] = {}
     for t, code in enumerate(codes):
-        p = int(stack.ps[t])
-        trans = np.zeros((1 + p, p + N_SCALARS))   # (log W, log s) from the local parameters
-        trans[0, p] = 1.0
-        trans[1:, :p] = -np.eye(p)
+        q = int(stack.ps[t])
+        p = q // (1 + PHASES)
+        trans = np.zeros((1 + PHASES * p, q + N_SCALARS))   # (log W, log s of the cells) from the local parameters
+        trans[0, q] = 1.0
+        if p:
+            trans[1:, :q] = -np.hstack([np.kron(np.eye(p), np.ones((PHASES, 1))), np.eye(PHASES * p)])
         out[code] = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
-                            cov=trans @ covs[t] @ trans.T,
-                            rows=designs[t].n, outliers=int((narrow[stack.row_slices[t]] < 0.5).sum()))
+                            cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
+                            outliers=int((narrow[stack.row_slices[t]] < 0.5).sum()), split=float(split[code]))
     return out
 
 
@@ -465,21 +519,23 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
-                       outlier_scale=None, rows=0, outliers=0, synergies=[], posterior=None)
+                       outlier_scale=None, rows=0, outliers=0, phase_split=None, synergies=[], posterior=None)
             docs.append(doc)
             continue
-        sd = tf.synergy_sd()
+        sd, log_var, cells, cell_sd = tf.synergy_sd(), tf.synergy_log_var(), tf.log_s, tf.phase_log_sd()
         syn = []
         for k, (b, j) in enumerate(tf.columns):
             count, both_ok = counters.get((a, i, b, j), (0, 0))
             syn.append({"concurrent_agent": b, "concurrent_skill": j, "synergy": float(tf.synergy[k]),
-                        "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(tf.cov[k + 1, k + 1], 0.0))),
+                        "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
+                        "phases": [float(v) for v in np.exp(cells[k])],
+                        "phases_log_sd": [float(v) for v in cell_sd[k]],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale, rows=tf.rows,
-                   outliers=tf.outliers, synergies=syn,
+                   outliers=tf.outliers, phase_split=tf.split, synergies=syn,
                    # cov row-major and flat: FerretDB stores no nested arrays
-                   posterior={"mean": [tf.log_w, *map(float, tf.log_s)], "cov": [float(v) for v in tf.cov.ravel()]})
+                   posterior={"mean": [tf.log_w, *map(float, cells.ravel())], "cov": [float(v) for v in tf.cov.ravel()]})
         docs.append(doc)
     docs.sort(key=lambda d: (d["agent"], d["name"]))
     return docs

@@ -89,11 +89,16 @@ class _Design:
         return np.log(np.clip(np.nan_to_num(sol[1:], nan=1.0), 0.2, 5.0))
 
 
-def _segments(e_start: float, e_end: float, items: list[tuple[float, float, int]]
+def _segments(e_start: float, e_end: float, items: list[tuple[float, float, int]],
+              main_cut: float | None = None, item_cuts: list[float] | None = None
               ) -> tuple[float, list[tuple[float, list[int]]], list[int]]:
     """Split [e_start, e_end] at every concurrent start/end. Returns idle time, active segments
-    (length, columns) and the columns active in the last segment."""
-    cuts = sorted({e_start, e_end, *(s for s, _, _ in items), *(t for _, t, _ in items)})
+    (length, columns) and the columns active in the last segment. With phase cuts (the main
+    execution's and each item's), segments are also split there and column c of an item becomes
+    4c + 2u + v (u: the main execution past its cut, v: the item past its own)."""
+    extra = [] if main_cut is None else [main_cut, *(item_cuts or [])]
+    cuts = sorted({e_start, e_end, *(s for s, _, _ in items), *(t for _, t, _ in items),
+                   *(x for x in extra if e_start < x < e_end)})
     idle = 0.0
     segs: list[tuple[float, list[int]]] = []
     last: list[int] = []
@@ -101,7 +106,11 @@ def _segments(e_start: float, e_end: float, items: list[tuple[float, float, int]
         if hi <= lo:
             continue
         mid = 0.5 * (lo + hi)
-        active = [c for s, t, c in items if s <= mid < t]
+        if main_cut is None:
+            active = [c for s, t, c in items if s <= mid < t]
+        else:
+            u = int(mid >= main_cut)
+            active = [4 * c + 2 * u + int(mid >= cut) for (s, t, c), cut in zip(items, item_cuts) if s <= mid < t]
         if active:
             segs.append((hi - lo, active))
         else:
@@ -110,9 +119,11 @@ def _segments(e_start: float, e_end: float, items: list[tuple[float, float, int]
     return idle, segs, last
 
 
-def _designs(table: ResultTable, pairs: OverlapPairs
+def _designs(table: ResultTable, pairs: OverlapPairs, split: np.ndarray | None = None
              ) -> dict[int, tuple[list[int], _Design]]:
-    """Per main task code: (column task codes, design)."""
+    """Per main task code: (column task codes, design). With `split` (seconds per task code: where an
+    execution's second phase begins, counted from its start) every column c becomes four, 4c + 2u + v,
+    u and v telling whether the main and the concurrent execution are past their split."""
     main, other, ov = pairs.ordered()
     task = table.task
     keep = table.success[main]
@@ -148,7 +159,8 @@ def _designs(table: ResultTable, pairs: OverlapPairs
         inc_v: list[np.ndarray] = []
         end_seg = np.full(rows.size, -1, dtype=np.int64)
         idle = dur.copy()
-        # vectorised path: concurrent executions disjoint, one segment per overlap
+        # vectorised path: concurrent executions disjoint, one segment per overlap (up to three
+        # with phases: the overlap cut where either execution enters its second phase)
         s_sel = sel[simple[np.searchsorted(rows, main[sel])]] if sel.size else sel
         if s_sel.size:
             r = np.searchsorted(rows, main[s_sel])
@@ -156,21 +168,43 @@ def _designs(table: ResultTable, pairs: OverlapPairs
             col_lut[col_codes] = np.arange(p)
             cols = col_lut[task[other[s_sel]]]
             idle -= np.bincount(r, weights=ov[s_sel], minlength=rows.size)
-            seg_row.append(r)
-            seg_len.append(ov[s_sel])
-            inc_r.append(np.arange(r.size))
-            inc_c.append(cols)
-            inc_v.append(np.ones(r.size))
             at_end = c_end[s_sel] >= table.t_end[main[s_sel]]
-            end_seg[r[at_end]] = np.flatnonzero(at_end)
+            if split is None:
+                seg_row.append(r)
+                seg_len.append(ov[s_sel])
+                inc_r.append(np.arange(r.size))
+                inc_c.append(cols)
+                end_seg[r[at_end]] = np.flatnonzero(at_end)
+            else:
+                a, b = c_start[s_sel], c_end[s_sel]
+                cut_main = table.t_start[main[s_sel]] + split[task[main[s_sel]]]
+                cut_other = table.t_start[other[s_sel]] + split[task[other[s_sel]]]
+                inner = np.sort(np.column_stack([np.clip(cut_main, a, b), np.clip(cut_other, a, b)]), axis=1)
+                edges = np.column_stack([a, inner, b])                       # (pairs, 4)
+                lengths = np.diff(edges, axis=1)                             # (pairs, 3)
+                mids = 0.5 * (edges[:, :-1] + edges[:, 1:])
+                phase = 2 * (mids >= cut_main[:, None]) + (mids >= cut_other[:, None])
+                keep_piece = lengths > 0
+                piece_pair = np.broadcast_to(np.arange(r.size)[:, None], lengths.shape)[keep_piece]
+                seg_row.append(r[piece_pair])
+                seg_len.append(lengths[keep_piece])
+                inc_r.append(np.arange(piece_pair.size))
+                inc_c.append(4 * cols[piece_pair] + phase[keep_piece])
+                last_piece = np.r_[piece_pair[1:] != piece_pair[:-1], True]  # pieces of a pair are consecutive
+                ending = last_piece & at_end[piece_pair]
+                end_seg[r[piece_pair[ending]]] = np.flatnonzero(ending)
+            inc_v.append(np.ones(inc_c[-1].size))
         n_seg = sum(x.size for x in seg_row)
         idle = np.maximum(idle, 0.0)
         # general path: split at every concurrent start/end (three or more agents)
         for k in np.flatnonzero(~simple):
             e = int(rows[k])
-            items = [(float(c_start[q]), float(c_end[q]), col_of[int(task[other[q]])])
-                     for q in range(pair_lo[e], pair_hi[e])]
-            idle_k, segs, last = _segments(float(table.t_start[e]), float(table.t_end[e]), items)
+            qs = range(pair_lo[e], pair_hi[e])
+            items = [(float(c_start[q]), float(c_end[q]), col_of[int(task[other[q]])]) for q in qs]
+            cuts = None if split is None else (float(table.t_start[e] + split[t]),
+                                               [float(table.t_start[other[q]] + split[task[other[q]]]) for q in qs])
+            idle_k, segs, last = _segments(float(table.t_start[e]), float(table.t_end[e]), items,
+                                           *(cuts or ()))
             idle[k] = idle_k
             for length, active in segs:
                 seg_row.append(np.array([k]))
@@ -185,7 +219,7 @@ def _designs(table: ResultTable, pairs: OverlapPairs
             continue
         sr, sl = np.concatenate(seg_row), np.concatenate(seg_len)
         inc = sparse.csr_matrix((np.concatenate(inc_v), (np.concatenate(inc_r), np.concatenate(inc_c))),
-                                shape=(n_seg, p))
+                                shape=(n_seg, p if split is None else 4 * p))
         out[t] = (col_codes, _Design(idle, sr, sl, inc, end_seg, rows))
     return out
 

@@ -64,12 +64,18 @@ def test_documents_carry_nominal_spread_and_posterior():
         schemas.validate("cell_model", {**d, "results": len(sim), "updated": time.time()})
         assert d["nominal"] == pytest.approx(cell.work[d["agent"]][d["name"]], rel=0.03)
         assert d["nominal_sd"] > 0 and d["spread"] > 0 and 0 < d["outlier_share"] < 0.2
-        n = 1 + len(d["synergies"])
+        n = 1 + 4 * len(d["synergies"])  # log W, then the log s of each synergy's four phase pairs
         cov = np.array(d["posterior"]["cov"]).reshape(n, n)
         assert np.all(np.linalg.eigvalsh(cov) > 0)
-        assert np.exp(d["posterior"]["mean"][0]) == pytest.approx(d["nominal"])
-        for s, log_s in zip(d["synergies"], d["posterior"]["mean"][1:]):
-            assert s["synergy"] == pytest.approx(np.exp(log_s)) and s["std_err"] > 0 and s["counter"] > 0
+        mean = np.array(d["posterior"]["mean"])
+        assert np.exp(mean[0]) == pytest.approx(d["nominal"])
+        assert 0 < d["phase_split"] < d["nominal"]
+        for k, s in enumerate(d["synergies"]):
+            cells = mean[1 + 4 * k:5 + 4 * k]
+            assert s["phases"] == pytest.approx(list(np.exp(cells)))
+            assert s["synergy"] == pytest.approx(np.exp(cells.mean())) and s["std_err"] > 0 and s["counter"] > 0
+            # no phase in this process matters: the four stay together
+            assert max(s["phases"]) / min(s["phases"]) < 1.15
     # the gross outliers are the ones the wide part took
     assert sum(d["outliers"] for d in res.cell_model) > 0
     # task_synergies in the authors' shape, the same values
@@ -88,7 +94,7 @@ def test_a_task_never_seen_alone_is_known_by_its_product():
     docs = fit(sim.table(), "robust").cell_model
     correlations = []
     for d in docs:
-        n = 1 + len(d["synergies"])
+        n = 1 + 4 * len(d["synergies"])
         cov = np.array(d["posterior"]["cov"]).reshape(n, n)
         sd = np.sqrt(np.diag(cov))
         correlations += list((cov[0, 1:] / (sd[0] * sd[1:])))
