@@ -67,6 +67,8 @@ class SequenceSearch:
         self.kind = {h: kind.get(h, -1 - i) for i, h in enumerate(self.heads)}
         self.movable = [h for h in self.heads if len(tasks[self.index[h]].options) > 1]
         self.evaluations = 0
+        self.elite: dict[tuple, tuple[float, Candidate]] = {}  # the best distinct candidates seen (run)
+        self.elite_size = 0
 
     def candidate_from(self, assignment: dict[str, str], starts: dict[str, float]) -> Candidate:
         seqs: dict[str, list[str]] = {a: [] for a in self.agents}
@@ -215,11 +217,30 @@ class SequenceSearch:
                 continue
             evaluations += 1
             c = self.cost(cand)
+            if self.elite_size and math.isfinite(c):
+                self._remember(cand, c)
             if c <= current_cost or (math.isfinite(c) and self.rng.random() < math.exp((current_cost - c) / temp)):
                 current, current_cost = cand, c
                 if c < best_cost - 1e-9:
                     best, best_cost, gained = cand, c, True
         return self.prune_waits(best, best_cost)
+
+    def _remember(self, cand: Candidate, cost: float) -> None:
+        """Keep the elite_size cheapest distinct candidates (alternatives for a choice under uncertainty)."""
+        key = (tuple((a, tuple(s)) for a, s in sorted(cand.sequences.items())),
+               tuple((k, tuple(sorted(w))) for k, w in sorted(cand.waits.items())))
+        if key in self.elite:
+            return
+        if len(self.elite) >= self.elite_size:
+            worst = max(self.elite, key=lambda k: self.elite[k][0])
+            if cost >= self.elite[worst][0]:
+                return
+            del self.elite[worst]
+        self.elite[key] = (cost, cand.copy())
+
+    def alternatives(self) -> list[tuple[Candidate, float]]:
+        """The remembered candidates, cheapest first."""
+        return sorted(((c, cost) for cost, c in self.elite.values()), key=lambda x: x[1])
 
     def prune_waits(self, cand: Candidate, cost: float) -> tuple[Candidate, float]:
         """Drop waits that do not help (fewer constraints for the dispatcher, same or better makespan)."""

@@ -51,6 +51,7 @@ from .search import Decoded, SequenceSearch
 MODES = ("baseline", "synergy", "not-neighbouring")
 _SCALE = 1000  # fixed-point scale of the coupled-duration equation
 SELECTION_SAMPLES = 300  # Monte Carlo runs per candidate plan when a posterior chooses between them
+ALTERNATIVES = 12        # the search's best distinct schedules kept as candidates for that choice
 _STATUS = {cp_model.OPTIMAL: "OPTIMAL", cp_model.FEASIBLE: "FEASIBLE"}
 
 
@@ -505,6 +506,8 @@ def solve_goal(
         base = _Builder(tasks, model, "baseline", time_unit)
         solver, status = _run(base, time_limit * baseline_fraction, num_workers, seed, log)
         search = SequenceSearch(tasks, model, seed=seed)
+        if model.posterior and samples:
+            search.elite_size = ALTERNATIVES  # alternatives for the choice under the posterior (below)
         initial, seed_name = search.greedy_candidate(), "greedy"
         if status in _STATUS:  # the baseline plan is the usual seed; the greedy one if it came too late
             assignment, starts, ends = base.extract(solver)
@@ -545,12 +548,14 @@ def solve_goal(
         planned = _planned_tasks(tasks, assignment, starts, ends, separations, keep_waits=builder.coupled)
         plan = Plan(tasks=planned, recipe=recipe, cell=cell)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "cp-sat"))
+    def plan_of(d: Decoded) -> Plan:
+        rows = [PlannedTask(id=t.id, name=t.options[d.assignment[t.id]], agent=d.assignment[t.id],
+                            precedence=d.precedence[t.id], t_start_planned=d.t_start[t.id], t_end_planned=d.t_end[t.id])
+                for t in sorted(tasks, key=lambda t: (d.t_start[t.id], index[t.id]))]
+        return Plan(tasks=rows, recipe=recipe, cell=cell)
+
     if decoded is not None:
-        seeded = [PlannedTask(id=t.id, name=t.options[decoded.assignment[t.id]], agent=decoded.assignment[t.id],
-                              precedence=decoded.precedence[t.id], t_start_planned=decoded.t_start[t.id],
-                              t_end_planned=decoded.t_end[t.id])
-                  for t in sorted(tasks, key=lambda t: (decoded.t_start[t.id], index[t.id]))]
-        plan = Plan(tasks=seeded, recipe=recipe, cell=cell)
+        plan = plan_of(decoded)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "search"))
     if not candidates:
         raise PlanningError(_failure(status, mode, time_limit))
@@ -558,9 +563,15 @@ def solve_goal(
         # With a posterior the mean over its Monte Carlo runs decides (the point model's best plan can be
         # fragile: a near miss of a stop in the point model is a stop in part of the runs), with the
         # baseline plan as one more candidate, so a synergy plan is never predicted slower than it.
+        # The search's next-best distinct schedules are candidates too: a slightly longer plan with margins
+        # can beat the point model's best on average.
         if baseline_plan is not None:
             baseline_plan.recipe = recipe
             candidates.append((evaluate_plan(baseline_plan, model).makespan, baseline_plan, "baseline"))
+        for k, (cand, cost) in enumerate(search.alternatives()):
+            alt = search.decode(cand)
+            if alt is not None:
+                candidates.append((cost, plan_of(alt), f"search-{k + 1}"))
         means = [predict(p, model, samples=SELECTION_SAMPLES, seed=seed).mean for _, p, _ in candidates]
         info["candidates"] = {src: round(m, 4) for (_, _, src), m in zip(candidates, means)}
         predicted, plan, source = candidates[min(range(len(candidates)), key=means.__getitem__)]

@@ -10,6 +10,18 @@ every concurrent start and end; rate.py builds them) and L_e = Σ_seg len_seg (1
 the others cost e. Failed executions of i are no rows (their work was cut short); failed executions
 of the others slowed i while they ran, so they count as concurrency. Idle gaps are the T_idle term.
 
+Phases. Whether two agents hinder each other depends on where they are, and that depends on how far
+each is into its task: a human reaching for a blue cube is far from the robot for the first seconds
+and at the shared area after; the robot placing an orange cube starts at the far end of its axis
+and ends beside the shared area (measured in the simulated cell: the robot's place_orange takes 5.7 s
+when the human starts pick_blue 3 s before or after it, 14-20 s when they start together). So each
+execution has two phases, before and after its split h_i (half the first quartile of the task's
+durations: about half its duration alone, counted from its start, so a stop stretches the phase it
+happens in), and s_ij has four values, one per phase pair (i before/after x j before/after). They are
+pooled: log s = θ̄_ij + δ_ij,ph with θ̄ ~ N(0, 0.5²) and δ ~ Cauchy(0, 0.05), the phases share the
+pair's level unless the data say otherwise, and then they may differ a lot (a protective stop in one
+phase pair only). The planner's evaluator follows the same phases (events at the splits).
+
 Noise: a contamination mixture (robust by itself, no threshold),
 
     W_e - W_i ~ (1 - ε_i) N(0, v_e) + ε_i N(0, c_i² v_e),    v_e = σ_i² + ω_i² T_e²,
@@ -26,20 +38,21 @@ Likelihood of the observed end times (as in rate.py): the map from works to end 
 triangular in time with dW_e/dt_end = ρ at e's end, so
     log p = Σ_e log mix(W_e(θ) - W_i) + log ρ_end,e.
 
-Priors: log s ~ N(0, 0.5²) (the authors' LogNormal(0, 0.5)), log W_i ~ N(log of the first quartile of
-its durations (the executions least slowed by the others), 1),
-log(σ_i / W_i) ~ N(log 0.1, 1.5²), log ω_i ~ N(log 0.2, 1), ε_i ~ Beta(1, 19), log(c_i - 1) ~
-N(log 9, 1.5²). The prior keeps W_i and s determined for a task never seen alone (then only W_i·s
-is, and the posterior says so through their correlation).
+Priors: log s as above (the authors' LogNormal(0, 0.5) on each pair's level), log W_i ~ N(log of the
+first quartile of its durations (the executions least slowed by the others), 1), log(σ_i / W_i) ~
+N(log 0.1, 1.5²), log ω_i ~ N(log 0.2, 1), ε_i ~ Beta(1, 19), log(c_i - 1) ~ N(log 9, 1.5²). The
+priors keep W_i and s determined for a task never seen alone (then W_i·s is, and the posterior says
+so through their correlation).
 
-Posterior: MAP by L-BFGS with the analytic gradient, task by task (one L-BFGS over all tasks takes
-50x the iterations: one step length for all of them), then the Laplace approximation per task, for all
-tasks at once (their parameters are independent, so one central difference of the stacked gradient
-moves the k-th parameter of every task): the inverse Hessian in (θ = log 1/s, log W, log σ, log ω, logit ε, log(c - 1)). Its (log W, log s)
-block is stored, so a planner can sample W and s jointly. `synergy` is the posterior median
-exp(log s), `std_err` the posterior std of s (log-normal), `nominal` the median of W, `nominal_sd`
-its std. No sampling; a warm start from the last fit (`warm`) makes a refit after one new result
-take a few iterations.
+Posterior: MAP of all tasks at once by one vectorised BFGS (each task its own line search and
+curvature; two starts, s = 1 and least squares, the better kept per task: where the law fits a pair
+badly the posterior can have a second mode that takes the pair's slowdowns as outliers), then the
+Laplace approximation per task, for all tasks at once (their parameters are independent, so one
+central difference of the stacked gradient moves the k-th parameter of every task). The stored
+posterior is over (log W, log s of every phase pair); `synergy` is a pair's geometric mean over its
+four phase pairs, `std_err` its posterior std, `phases` the four, `nominal` the median of W,
+`nominal_sd` its std. No sampling; a warm start from the last fit (`warm`: its MAP and inverse
+Hessians) makes a refit after a few new results take a few iterations.
 """
 from __future__ import annotations
 

@@ -98,3 +98,24 @@ def test_authors_solutions(data_dir, mosaic_goal, authors_model, name):
     ev = evaluate_plan(p, authors_model)
     _check_rate_law(p, ev, authors_model)
     print(f"{name}: predicted makespan {ev.makespan:.3f} s (planned {max(t.t_end_planned for t in p.tasks):.2f} s)")
+
+
+def test_phases_of_the_cell_model():
+    # Robot a (4 s alone, split at 2 s) slowed 2x by human b only while both are past their splits;
+    # b: 4 s, split 1 s, unaffected. Both start at 0: a runs at 1 until 2 s (b is past its split from
+    # 1 s but a is not), then at 1/2 while b runs (to 4 s: 1 s more work), then 1 s alone -> 5 s.
+    m = toy_model({(ROBOT, "a"): 4.0, (HUMAN, "b"): 4.0}, {(ROBOT, "a", HUMAN, "b"): 1.41})
+    m.phase_split = {(ROBOT, "a"): 2.0, (HUMAN, "b"): 1.0}
+    m.phases = {(ROBOT, "a", HUMAN, "b"): (1.0, 1.0, 1.0, 2.0)}
+    ev = evaluate_plan(plan(("a1", "a", ROBOT), ("b1", "b", HUMAN)), m)
+    assert ev.t_end["b1"] == pytest.approx(4.0)
+    assert ev.t_end["a1"] == pytest.approx(5.0)
+    # b starting after a ended: no phase pair meets, no slowdown
+    ev = evaluate_plan(plan(("a1", "a", ROBOT), ("b1", "b", HUMAN, "a1")), m)
+    assert ev.t_end["a1"] == pytest.approx(4.0) and ev.t_end["b1"] == pytest.approx(8.0)
+    # only the first phases meet (a before its split, b likewise): the (before, before) value applies
+    m.phases = {(ROBOT, "a", HUMAN, "b"): (3.0, 1.0, 1.0, 1.0)}
+    ev = evaluate_plan(plan(("a1", "a", ROBOT), ("b1", "b", HUMAN)), m)
+    # 0-1 s: both early, a at 1/3 (1/3 s of work); 1-2 s: b late, a early: rate 1 (4/3); 2-4 s: a late: 1 (10/3);
+    # then alone: 2/3 s more -> 4.667 s
+    assert ev.t_end["a1"] == pytest.approx(4.0 + 2.0 / 3.0)
