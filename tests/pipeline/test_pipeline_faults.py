@@ -3,12 +3,15 @@ SIGKILL and restarted (as the supervisor would), the store down for 30 s. The pl
 and every result is stored exactly once."""
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import pytest
 
 from harness import wait_port, wait_until
-from support.pipeline import EventLog, check_results, import_properties, mosaic_plan, start_pipeline, submit, wait_alive
+from support.pipeline import (SCRIPTED_ALIVE, EventLog, check_results, import_properties, mosaic_plan, start_pipeline,
+                              submit, wait_alive)
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -21,9 +24,9 @@ def pipeline(start, stack_env, cfg, tmp_path):
     env = {**stack_env, "HRC_DATA_DIR": str(tmp_path / "hrc"), "HRC_DISPATCHER_ACK_TIMEOUT": "1.0"}
     import_properties(env)
     procs = start_pipeline(start, env, SLOW)
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store:
         events = EventLog(bus)
-        wait_alive(bus, ["dispatcher", "task_manager", "scripted_executor"])
+        wait_alive(bus, ["dispatcher", "task_manager", *SCRIPTED_ALIVE])
         yield bus, store, events, procs
 
 
@@ -76,4 +79,30 @@ def test_dispatcher_killed_right_after_accepting_a_plan(pipeline):
     time.sleep(0.5)
     procs["dispatcher"].start()
     assert events.wait_for(plan["recipe"], timeout=60)["event"] == "finished"
+    assert len(check_results(store, plan)) == 24
+
+
+def test_task_manager_killed_between_journal_and_store_write(pipeline, docstore):
+    """A result is durable in the task manager's journal before the store has it: with the store
+    paused, finished tasks wait in the journal; killed -9 then and restarted, the task manager
+    stores each of them once, and the plan completes."""
+    bus, store, events, procs = pipeline
+    plan = mosaic_plan("kill-before-store")
+    submit(bus, plan)
+    wait_until(lambda: results_so_far(store, plan["recipe"]) >= 4, 20, what="plan under way")
+
+    def finished_tasks() -> int:
+        events.wait_for(plan["recipe"], kinds=("task_finished",), timeout=5)  # takes in what came
+        return sum(e["event"] == "task_finished" and e["recipe"] == plan["recipe"] for e in events.events)
+
+    os.killpg(docstore["proc"].pid, signal.SIGSTOP)
+    try:
+        # tasks go on finishing meanwhile: their results reach the journal, not the store
+        paused_at = finished_tasks()
+        wait_until(lambda: finished_tasks() >= paused_at + 2, 20, what="tasks finished with the store paused")
+        procs["task_manager"].kill9()
+        procs["task_manager"].start()
+    finally:
+        os.killpg(docstore["proc"].pid, signal.SIGCONT)
+    assert events.wait_for(plan["recipe"], timeout=90)["event"] == "finished"
     assert len(check_results(store, plan)) == 24
