@@ -48,7 +48,9 @@ def online(stored: int, trials: int) -> None:
     sim = synthetic(stored + 24 * (trials + 1), 2)
     docs = sim.documents(with_ids=False)
     with bench_stack(("statistics",), env={"HRC_LOG_LEVEL": "WARNING"}, cell="bench") as cfg:
-        with Bus(cfg, "bench") as bus, Store(cfg) as store:
+        # The bench asks for the rebuild as an operator does, and stores and announces results as the task
+        # manager does (only that identity may announce stored results).
+        with Bus(cfg, "operator", wait=30) as bus, Bus(cfg, "task_manager") as results_bus, Store(cfg) as store:
             wait_alive(bus, ["statistics"])
             store.ensure_indexes()
             t = time.perf_counter()
@@ -67,11 +69,10 @@ def online(stored: int, trials: int) -> None:
                 t0 = time.perf_counter()
                 inserted, _ = store.insert_results([doc])
                 assert inserted
-                bus.publish(bus.key("results", "stored"), {"result": {**doc, "cell": cfg.cell}}, "result_stored")
+                results_bus.publish(bus.key("results", "stored"), {"result": {**doc, "cell": cfg.cell}}, "result_stored")
                 while True:
-                    one = store.find(CELL_MODEL, {"agent": doc["agent"], "name": doc["name"]},
-                                     projection={"results": 1})
-                    if one and one[0].get("results") == want:
+                    one = store.get(CELL_MODEL, doc["agent"], doc["name"], projection={"results": 1})
+                    if one and one.get("results") == want:
                         break
                     if time.perf_counter() - t0 > 30:
                         raise SystemExit(f"trial {i}: the cell model did not count result {want} within 30 s")

@@ -13,6 +13,7 @@ from harness import free_port, wait_port, wait_until
 from planner_service.planner_service_lib import goal_yaml
 from support.pipeline import EventLog, import_properties, wait_alive
 from services.runtime import store as st
+from services.runtime.access import OPERATOR, hmi_identity
 from services.runtime.bus import Bus
 from services.runtime.store import Store
 
@@ -53,9 +54,10 @@ def simcell(start, stack_env, cfg, tmp_path):
     hmi = start([sys.executable, "-m", "services.hmi"],
                 {**env, "HRC_HMI_PORT": str(hmi_port), "HRC_HMI_MODE": "simulation"}, "hmi")
     wait_port(hmi_port, hmi.p)
-    with Bus(cfg, "test") as bus, Store(cfg) as store:
+    with Bus(cfg, OPERATOR) as bus, Store(cfg) as store:
         events = EventLog(bus)
-        wait_alive(bus, ["statistics", "planner", "dispatcher", "task_manager", "executor", "hmi"], timeout=60)
+        wait_alive(bus, ["statistics", "planner", "dispatcher", "task_manager", "executor", hmi_identity(HUMAN)],
+                   timeout=60)
         wait_until(lambda: store.count(st.CELL_MODEL) == 8, 30, what="cell model of the history")
         yield bus, store, events
 
