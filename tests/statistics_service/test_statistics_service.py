@@ -95,7 +95,7 @@ def test_charts_and_bad_chart_requests(stats):
         assert exc.value.code == code, req
 
 
-def test_cell_model_kept_current_from_every_stored_result(stats):
+def test_cell_model_kept_current_from_every_stored_result(stats, cfg):
     """The cell model (collection cell_model) is written at start from the stored results, equals an
     offline fit of them, and reflects a new result; the authors' collections keep the paper's values."""
     from services.runtime import schemas
@@ -122,7 +122,8 @@ def test_cell_model_kept_current_from_every_stored_result(stats):
     result = {"name": "place_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "model-run",
               "t_start": 2e9, "t_end": 2e9 + 4.9, "idempotency_key": "model-run/a/0", "cell": store.cfg.cell}
     assert store.insert_results([result])[0]
-    bus.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
+    with Bus(cfg, "task_manager") as announcer:  # the one identity that announces stored results
+        announcer.publish(bus.key("results", "stored"), {"result": result}, "result_stored")
 
     def counted():
         d = by_key(store.find("cell_model"), "agent", "name")[("human_right_arm", "place_white_box")]
