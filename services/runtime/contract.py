@@ -55,7 +55,7 @@ ERRORS = Door("errors/{service}", PUT, "error_reply", note="a message the servic
 DISPATCHER_PLAN = Door("dispatcher/plan", QUERY, "plan", "plan_submit_reply", 30.0, "submit a plan")
 DISPATCHER_COMMAND = Door("dispatcher/command", QUERY, "plan_command", "plan_run", 10.0,
                           "a run's status, cancel, replace (online re-planning)")
-PLANNER_SOLVE = Door("planner/solve", QUERY, "planner_solve_request", "plan", 30.0,
+PLANNER_SOLVE = Door("planner/solve", QUERY, "planner_solve_request", "plan", 120.0,
                      "a plan for a goal (stored in `plans`); callers wait its time limit more")
 PLAN_EVENT = Door("plan/{recipe}/event", PUT, "plan_event", note="a run's progress")
 AGENT_IDLE = Door("agent/{agent}/idle", PUT, "agent_idle",

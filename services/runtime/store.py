@@ -27,6 +27,7 @@ TASK_PROPERTIES = "task_properties"
 TASK_RESULTS = "task_results"
 TASK_DURATIONS = "task_durations"
 TASK_SYNERGIES = "task_synergies"
+CELL_MODEL = "cell_model"
 PLANS = "plans"
 PLAN_RUNS = "plan_runs"
 CELL_STATE = "cell_state"  # one document per cell (_id: the cell): counters, the running plan runs
@@ -38,6 +39,7 @@ NATURAL_KEYS: dict[str, tuple[str, ...]] = {
     TASK_RESULTS: ("idempotency_key",),
     TASK_DURATIONS: ("agent", "name"),
     TASK_SYNERGIES: ("agent", "agent_skill", "concurrent_agent", "concurrent_skill"),
+    CELL_MODEL: ("agent", "name"),
     PLANS: ("plan_id",),
     PLAN_RUNS: ("recipe",),
 }
