@@ -302,15 +302,20 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     # -- charts (rendered by the statistics service) --------------------------------------
     @app.get("/charts/{kind}.{fmt}", tags=["statistics"],
              responses={200: {"content": {"image/png": {}, "image/svg+xml": {}}}})
-    def chart(kind: Literal["durations", "synergy-heatmap", "synergy-bars", "timeline"],
+    def chart(kind: Literal["durations", "synergy-heatmap", "synergy-bars", "timeline", "convergence"],
               fmt: Literal["png", "svg"], agent: Optional[str] = Name(), concurrent_agent: Optional[str] = Name(),
-              recipe: Optional[str] = Query(None, min_length=1, max_length=256)) -> Response:
+              recipe: Optional[str] = Query(None, min_length=1, max_length=256),
+              reference: Optional[str] = Query(None, min_length=1, max_length=256)) -> Response:
         """Duration box plots (Fig. 4), synergy heatmap of `agent` (Fig. 5), synergy bars (Fig. 6),
-        or the timeline of one plan run (`recipe`)."""
+        the timeline of one plan run (`recipe`), or the convergence of the learning campaigns (the cell
+        model's max and median std_err and its error against the `reference` campaign, by default the
+        longest, against executions: random against designed plans)."""
         req = {"kind": kind.replace("-", "_"), "format": fmt}
-        req.update({k: v for k, v in {"agent": agent, "concurrent_agent": concurrent_agent, "recipe": recipe}.items()
-                    if v is not None})
-        reply = ask(f"hrc/{cfg.cell}/statistics/chart", "statistics_chart_request", req, 60.0, "statistics")
+        req.update({k: v for k, v in {"agent": agent, "concurrent_agent": concurrent_agent, "recipe": recipe,
+                                      "reference": reference}.items() if v is not None})
+        # the convergence refits the cell model a dozen times per campaign
+        reply = ask(f"hrc/{cfg.cell}/statistics/chart", "statistics_chart_request", req,
+                    300.0 if kind == "convergence" else 60.0, "statistics")
         return Response(base64.b64decode(reply["data"]), media_type=reply["content_type"])
 
     @app.get("/cell.png", tags=["cell"], responses={200: {"content": {"image/png": {}}}})

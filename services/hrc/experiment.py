@@ -34,17 +34,52 @@ GOAL = {
 TASKS_PER_PLAN = 2 * sum(n for parts in GOAL.values() for *_, n in parts)
 
 
-def random_plan(rng: random.Random, recipe: str) -> dict[str, Any]:
+def goal_units(agent: str) -> list[tuple[str, str]]:
+    """The agent's (pick, place) pairs of the goal, one per cube."""
+    return [(pick, place) for pick, place, n in GOAL[agent] for _ in range(n)]
+
+
+def goal_plan(orders: dict[str, list[tuple[str, str]]], recipe: str) -> dict[str, Any]:
+    """The plan of each agent's (pick, place) pairs in the given order (each place right after its pick)."""
     tasks = []
-    for agent, parts in GOAL.items():
-        pairs = [(pick, place) for pick, place, n in parts for _ in range(n)]
-        rng.shuffle(pairs)
+    for agent, pairs in orders.items():
         for i, (pick, place) in enumerate(pairs):
             short = "r" if agent == ROBOT else "h"
             pick_id, place_id = f"{short}{i}_{pick}", f"{short}{i}_{place}"
             tasks.append({"id": pick_id, "name": pick, "agent": agent})
             tasks.append({"id": place_id, "name": place, "agent": agent, "precedence": [pick_id]})
     return {"recipe": recipe, "tasks": tasks}
+
+
+def random_plan(rng: random.Random, recipe: str) -> dict[str, Any]:
+    orders = {}
+    for agent in GOAL:
+        pairs = goal_units(agent)
+        rng.shuffle(pairs)
+        orders[agent] = pairs
+    return goal_plan(orders, recipe)
+
+
+def designed_plan(model_docs: list[dict[str, Any]], recipe: str, criterion: str = "A") -> tuple[dict[str, Any], float]:
+    """The goal's most informative plan for the cell model (services.planner.design: every distinct
+    order of each agent's pairs scored against the posterior of `model_docs`, the cell_model documents;
+    none yet: the model's prior). Returns the plan and the seconds its choice took."""
+    from services.planner import design
+    from services.planner.errors import PlanningError
+    from services.planner.model import CellModel
+
+    t0 = time.perf_counter()
+    try:
+        model = CellModel.from_cell_model(model_docs) if model_docs else None
+    except PlanningError:  # no task with a nominal duration yet
+        model = None
+    units = {a: goal_units(a) for a in GOAL}
+    prior = design.design_prior({a: [t for u in us for t in u] for a, us in units.items()}, model)
+    candidates = design.order_candidates(prior, units)
+    best, _ = design.choose(prior, candidates, criterion)
+    seqs = design.plan_sequences(prior, candidates[best], units)
+    plan = goal_plan({a: list(zip(seq[::2], seq[1::2])) for a, seq in seqs.items()}, recipe)
+    return plan, time.perf_counter() - t0
 
 
 def goal_task_properties() -> list[dict[str, Any]]:
@@ -90,6 +125,10 @@ def wait_for_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float) -> 
                        f"(HRC_HMI_MODE=simulation) and the executor running?")
 
 
+STRATEGIES = ("random", "designed")
+COEFFICIENTS = 2 * len({t for u in goal_units(ROBOT) for t in u}) * len({t for u in goal_units(HUMAN) for t in u})
+
+
 @dataclass
 class Campaign:
     recipes: list[str]
@@ -98,33 +137,71 @@ class Campaign:
     durations: list[dict[str, Any]]
     synergies: list[dict[str, Any]]
     recompute: dict[str, Any]
+    strategy: str = "random"
+    # per plan (designed, or with a target std_err): executions, max and median std_err of the cell model
+    curve: list[dict[str, Any]] | None = None
+    choice_seconds: list[float] | None = None
+    stopped: str = "plans"                  # "plans", "budget" or "target"
 
 
 def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed: int, console: Console,
-                 method: str = "paper", plan_timeout: float = 300.0) -> Campaign:
+                 method: str = "paper", plan_timeout: float = 300.0, strategy: str = "random",
+                 target_stderr: float | None = None, criterion: str = "A") -> Campaign:
+    """Run up to `plans` learning plans: random (the authors') or designed (each the most informative for
+    the cell model after the plans before it); with target_stderr, stop once every coefficient's std_err
+    is at most that."""
+    from services.statistics.convergence import curve_point
+
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; expected random or designed")
     rng = random.Random(seed)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     events: queue.Queue = queue.Queue()
     bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
-    recipes = [f"learn-{stamp}-s{seed}-{k:03d}" for k in range(plans)]
+    tag = "" if strategy == "random" else f"-{strategy}"
+    recipes = [f"learn-{stamp}-s{seed}{tag}-{k:03d}" for k in range(plans)]
+    follow = strategy == "designed" or target_stderr is not None  # the cell model after every plan
+    curve: list[dict[str, Any]] = []
+    choice: list[float] = []
+    model_docs: list[dict[str, Any]] = []
+    stopped = "budget" if strategy == "designed" else "plans"
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
     with Progress(*columns, console=console, transient=False) as progress:
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
-        for recipe in recipes:
-            reply = bus.request(bus.key("dispatcher", "plan"), random_plan(rng, recipe), timeout=30)
+        for k, recipe in enumerate(recipes):
+            if strategy == "designed":
+                plan, seconds = designed_plan(model_docs, recipe, criterion)
+                choice.append(seconds)
+            else:
+                plan = random_plan(rng, recipe)
+            reply = bus.request(bus.key("dispatcher", "plan"), plan, timeout=30)
             if not reply.get("accepted"):
                 raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
             wait_for_end(bus, events, recipe, plan_timeout)
             stored += store.count(st.TASK_RESULTS, {"recipe": recipe})  # FerretDB scans: count this run only
-            progress.update(bar, advance=1, stored=f"results stored: {stored}")
+            status = f"results stored: {stored}"
+            if follow:
+                bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300)
+                model_docs = store.find(st.CELL_MODEL, projection={"_id": 0, "cell": 0})
+                point = curve_point(model_docs, None, stored)
+                point["unknown"] += max(0, COEFFICIENTS - point["coefficients"])  # pairs not seen together yet
+                curve.append({**point, "plans": k + 1})
+                if point["max_std_err"] is not None:
+                    status += f", max std_err {point['max_std_err']:.4f}"
+            progress.update(bar, advance=1, stored=status)
+            if target_stderr is not None and curve and curve[-1]["unknown"] == 0 \
+                    and curve[-1]["max_std_err"] <= target_stderr:
+                recipes, stopped = recipes[:k + 1], "target"
+                break
     wall = time.monotonic() - t0
     results = stored
     reply = bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300)
     return Campaign(recipes, wall, results, store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
-                    store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0}), reply)
+                    store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0}), reply, strategy,
+                    curve if follow else None, choice or None, stopped)
 
 
 def matrix_table(synergies, agent: str, other: str) -> Table:
@@ -166,10 +243,17 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
     for name, req in charts.items():
         reply = bus.request(bus.key("statistics", "chart"), req, timeout=120)
         (out / name).write_bytes(base64.b64decode(reply["data"]))
+    convergence = None
+    if len(camp.recipes) >= 2:  # every learning campaign of the cell against the longest, refitted plan by plan
+        reply = bus.request(bus.key("statistics", "chart"), {"kind": "convergence"}, timeout=300)
+        (out / "convergence.png").write_bytes(base64.b64decode(reply["data"]))
+        convergence = "convergence.png"
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
-    lines = [f"# Learning run: {plans} random plans (seed {seed})", "",
+    lines = [f"# Learning run: {len(camp.recipes)} {camp.strategy} plans (seed {seed})", "",
              f"- cell `{cfg.cell}`, {len(camp.recipes)} plans, {camp.results} results stored "
-             f"(expected {plans * TASKS_PER_PLAN}), campaign {camp.wall:.1f} s wall",
+             f"(expected {len(camp.recipes) * TASKS_PER_PLAN}), campaign {camp.wall:.1f} s wall"
+             + ("" if camp.strategy == "random" else f"; stopped at the {camp.stopped}")
+             + (f"; plan choice {max(camp.choice_seconds):.2f} s at most" if camp.choice_seconds else ""),
              f"- statistics: method `{camp.recompute['method']}`, {camp.recompute['durations']} durations, "
              f"{camp.recompute['synergies']} synergies from {camp.recompute['results']} results", "",
              "## The paper's finding (Fig. 5) on the robot's matrix", "",
@@ -183,6 +267,16 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
         for r, values in zip(m["rows"], m["synergy"]):
             lines.append(f"| {r} | " + " | ".join("–" if s is None else f"{s:.3f}" for s in values) + " |")
         lines += ["", f"![heatmap](synergy_heatmap_{agent}.png)", ""]
+    if camp.curve or convergence:
+        lines += ["## Convergence of the cell model", ""]
+    if camp.curve:
+        lines += ["| plans | executions | max std_err | median std_err | coefficients not seen yet |", "|---|---|---|---|---|"]
+        lines += [f"| {p['plans']} | {p['executions']} | {fmt_value(p['max_std_err'])} | {fmt_value(p['median_std_err'])} | "
+                  f"{p['unknown']} |" for p in camp.curve]
+        lines.append("")
+    if convergence:
+        lines += ["Every learning campaign of the cell, the cell model refitted on its first plans; the error is "
+                  "against the campaign with the most plans.", "", f"![convergence]({convergence})", ""]
     lines += ["## Durations", "", "| agent | task | expected (s) | std | n |", "|---|---|---|---|---|"]
     for d in sorted(camp.durations, key=lambda d: (d["agent"], d["name"])):
         lines.append(f"| {d['agent']} | {d['name']} | {d['expected_duration']:.3f} | "
@@ -191,6 +285,10 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
               "![first plan](timeline_first_plan.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
     return problems
+
+
+def fmt_value(x: float | None) -> str:
+    return "–" if x is None else f"{x:.4f}"
 
 
 # -- `hrc experiment compare`: baseline against synergy plans, executed -------------------------------

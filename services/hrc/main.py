@@ -231,8 +231,14 @@ def experiment_learn(
     out: Path = typer.Option(Path("out/experiment"), help="folder for collections, charts and report.md"),
     serve: bool = typer.Option(True, "--serve/--exit", help="keep the REST API and the HMI serving afterwards"),
     method: str = typer.Option("paper", help="statistics method: paper, bayes, rate or robust"),
+    strategy: str = typer.Option("random", help="learning plans: random (the authors') or designed (each plan the "
+                                 "most informative for the cell model after the plans before it: A-optimal on "
+                                 "the coefficients' posterior variance)"),
+    budget: Optional[int] = typer.Option(None, min=1, max=100000, help="most plans to run (default: --plans)"),
+    target_stderr: Optional[float] = typer.Option(None, "--target-stderr", min=0.0, help="stop once every synergy "
+                                                  "coefficient's std_err (cell model) is at most this"),
 ) -> None:
-    """Run random ETFA plans in the simulated cell, learn durations and synergies, report them."""
+    """Run ETFA plans (random or designed) in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
     from services.runtime.store import Store
     from services.statistics import FIG5_FINDING
@@ -241,14 +247,25 @@ def experiment_learn(
 
     if method not in ("paper", "bayes", "rate", "robust"):
         fail(f"unknown method {method!r}; expected paper, bayes, rate or robust")
+    if strategy not in exp.STRATEGIES:
+        fail(f"unknown strategy {strategy!r}; expected random or designed")
+    plans = budget or plans
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
         with Bus(cfg, "experiment") as bus, Store(cfg) as store:
-            camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method)
+            camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, strategy=strategy,
+                                    target_stderr=target_stderr)
             console.print(exp.durations_table(camp.durations))
             console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
             console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
             problems = exp.write_outputs(out, cfg, bus, store, camp, plans, seed)
+        if camp.curve:
+            last = camp.curve[-1]
+            console.print(f"{camp.strategy} plans: {len(camp.recipes)} run (stopped at the {camp.stopped}); cell model "
+                          f"max std_err {exp.fmt_value(last['max_std_err'])}, median {exp.fmt_value(last['median_std_err'])}, "
+                          f"{last['unknown']} coefficients not seen yet"
+                          + (f"; plan choice {max(camp.choice_seconds):.2f} s at most" if camp.choice_seconds else ""))
+        plans = len(camp.recipes)
         console.print(f"{camp.results} results stored for {plans} plans (expected {plans * exp.TASKS_PER_PLAN}); "
                       f"campaign {camp.wall:.1f} s, total {time.monotonic() - t_start:.1f} s wall")
         console.print(f"paper finding ({FIG5_FINDING}): "

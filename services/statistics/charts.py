@@ -221,3 +221,45 @@ def timeline_chart(results: ResultTable | Iterable[dict[str, Any]], recipe: str,
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=4, fontsize=8,
               frameon=False)
     return _render(fig, fmt)
+
+
+STRATEGY_COLOURS = {"random": "#7f8c8d", "designed": "#2e86c1"}
+
+
+def convergence_chart(conv: dict[str, Any], fmt: str = "png", title: str | None = None) -> bytes:
+    """Learning campaigns (convergence.convergence's answer): the cell model's max and median std_err and
+    its mean absolute error against the reference fit, against the executions so far; random grey,
+    designed blue."""
+    campaigns = conv.get("campaigns") or {}
+    if not campaigns:
+        raise ValueError("no learning campaign to plot")
+    fig = Figure(figsize=(11, 4.2))
+    ax, ax2 = fig.subplots(1, 2)
+    labelled: set[str] = set()
+    for name, c in campaigns.items():
+        colour = STRATEGY_COLOURS.get(c["strategy"], "#8e44ad")
+        pts = [p for p in c["curve"] if p.get("max_std_err") is not None]
+        x = [p["executions"] for p in pts]
+        first = c["strategy"] not in labelled
+        labelled.add(c["strategy"])
+        ax.plot(x, [p["max_std_err"] for p in pts], "-", color=colour, lw=1.2, alpha=0.8,
+                label=f"{c['strategy']}: max" if first else None)
+        ax.plot(x, [p["median_std_err"] for p in pts], "--", color=colour, lw=1.0, alpha=0.8,
+                label=f"{c['strategy']}: median" if first else None)
+        err = [(p["executions"], p["mae"]) for p in c["curve"] if p.get("mae") is not None]
+        if err:
+            ax2.plot(*zip(*err), "o-", ms=2.5, color=colour, lw=1.2, alpha=0.8,
+                     label=c["strategy"] if first else None)
+    for a, label in ((ax, "std_err of the synergy coefficients"),
+                     (ax2, f"mean |s - s_ref| (reference: {conv.get('reference_plans', '?')} plans)")):
+        a.set_yscale("log")
+        a.set_xlabel("task executions")
+        a.set_ylabel(label)
+        a.grid(alpha=0.3, which="both")
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
+    ax.set_title("posterior uncertainty", fontsize=9)
+    ax2.set_title(f"error against the reference fit ({conv.get('reference', '')})", fontsize=9)
+    fig.suptitle(title or "Learning the synergy matrix: random against designed plans", fontsize=10)
+    fig.tight_layout()
+    return _render(fig, fmt)

@@ -265,7 +265,14 @@ class StatisticsService:
 
         kind, fmt = req["kind"], req.get("format", "png")
         try:
-            if kind in ("durations", "timeline"):
+            if kind == "convergence":
+                from .convergence import convergence
+
+                results = self._results()
+                if not results:
+                    raise RequestError("not_found", "no task results in this cell yet")
+                data = charts.convergence_chart(convergence(results, req.get("reference")), fmt)
+            elif kind in ("durations", "timeline"):
                 results = self._results()
                 if not results:
                     raise RequestError("not_found", "no task results in this cell yet")

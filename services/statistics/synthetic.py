@@ -110,8 +110,9 @@ class SyntheticResults:
 
 
 def simulate(cell: SyntheticCell, n_recipes: int, plan_length: int = 8, seed: int = 0,
-             t0: float = 1.7e9, recipe_spacing: float = 10000.0) -> SyntheticResults:
-    """Run n_recipes random plans of plan_length tasks per agent through the rate process."""
+             t0: float = 1.7e9, recipe_spacing: float = 10000.0, plans: np.ndarray | None = None) -> SyntheticResults:
+    """Run n_recipes random plans of plan_length tasks per agent through the rate process (or the
+    given `plans`: (n_recipes, agents, plan_length) task indices within each agent's tasks)."""
     rng = np.random.default_rng(seed)
     A = len(cell.agents)
     R, L = n_recipes, plan_length
@@ -130,6 +131,10 @@ def simulate(cell: SyntheticCell, n_recipes: int, plan_length: int = 8, seed: in
                 for jj, j in enumerate(cell.tasks(b)):
                     rate[ai, ii, bi, jj] = 1.0 / cell.slowdown[(a, i, b, j)]
     plan = np.floor(rng.random((R, A, L)) * n_tasks[None, :, None]).astype(np.int64)
+    if plans is not None:
+        plan = np.asarray(plans, dtype=np.int64)
+        if plan.shape != (R, A, L) or (plan < 0).any() or (plan >= n_tasks[None, :, None]).any():
+            raise ValueError(f"plans must be ({R}, {A}, {L}) task indices within each agent's tasks")
     gaps = np.where(rng.random((R, A, L)) < cell.gap_prob, rng.exponential(cell.gap_mean, (R, A, L)), 0.0)
     noise = np.clip(1.0 + cell.work_cv * rng.standard_normal((R, A, L)), 0.3, None)
     work = base_work[np.arange(A)[None, :, None], plan] * noise

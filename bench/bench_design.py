@@ -1,0 +1,245 @@
+"""Designed experiments against random plans: how many executions the cell model needs.
+
+generator: the rate-process generator (services.statistics.synthetic) with planted slowdowns
+0.8-2.5, 2 agents x 4 tasks, 8 tasks per agent and plan; per seed 50 random plans against designed
+plans (services.planner.design, A-optimal), the cell model refitted after every plan. Prints, per
+seed, the mean absolute error of the coefficients against the planted ones after 50 random plans and
+how many designed plans reach it (target: <= 25, half the executions).
+
+sim: the pybullet cell (sim/, the ETFA goal: the robot 4 orange + 2 blue pick/place pairs, the human
+4 white + 2 blue), in process (as `python -m sim experiment-check` runs it): a reference fit of
+`--reference` random plans (default 400, seed 1000), then per seed 50 random plans and designed plans until
+their max std_err reaches the random plans' (budget 50). Prints the plans needed (target: median
+<= 25) and both fits' mean absolute error against the reference.
+
+Both write the convergence curves (JSON) for the chart: `--json out.json`, `--chart docs/convergence.png`.
+
+Run: PYTHONPATH=. .venv/bin/python bench/bench_design.py generator [--seeds 5]
+     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-reference --reference 400 --reference-file ref.json
+     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim --seeds 5 --json sim.json   (seeds may run in parallel:
+         --first-seed 2 --seeds 2 --json sim2.json)
+     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-report --inputs sim*.json --reference-file ref.json \
+         --chart docs/convergence.png"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.planner import design
+from services.planner.model import CellModel
+from services.statistics import fit, random_cell, simulate
+from services.statistics.convergence import coefficients, curve_point, first_reaching as reaching
+
+PLAN_LENGTH = 8
+
+
+def summary(model_docs, truth: dict, executions: int) -> dict:
+    return curve_point(model_docs, truth, executions)
+
+
+def first_reaching(curve: list[dict], key: str, target: float) -> int | None:
+    """Plans until curve[key] <= target for the first time (every coefficient known)."""
+    k = reaching(curve, key, target)
+    return None if k is None else curve[k]["plans"]
+
+
+# -- generator ---------------------------------------------------------------------------------------
+
+def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
+    cell = random_cell(seed, n_agents=2, n_tasks=4)
+    tasks = {a: cell.tasks(a) for a in cell.agents}
+    truth = dict(cell.slowdown)
+    rnd = simulate(cell, plans, PLAN_LENGTH, seed=seed + 100)
+    rdocs = rnd.documents(with_ids=False)
+    per_plan = len(rdocs) // plans
+    random_curve = []
+    for k in range(1, plans + 1):
+        if k % 5 == 0 or k == plans:
+            sub = rdocs[:k * per_plan]
+            random_curve.append({**summary(fit(sub, "robust").cell_model, truth, len(sub)), "plans": k})
+    target = random_curve[-1]["mae"]
+    rng = np.random.default_rng(seed + 200)
+    docs: list[dict] = []
+    designed_curve, choose_times = [], []
+    model = None
+    for k in range(budget):
+        prior = design.design_prior(tasks, model)
+        t0 = time.perf_counter()
+        plan = design.choose_free(prior, tasks, PLAN_LENGTH, rng, criterion)
+        choose_times.append(time.perf_counter() - t0)
+        within = np.array([[tasks[a].index(prior.keys[t][1]) for t in row] for a, row in zip(cell.agents, plan)])
+        res = simulate(cell, 1, PLAN_LENGTH, seed=seed * 1000 + k, t0=1.8e9 + 1e4 * k, plans=within[None])
+        res.recipe_prefix = f"designed{k:03d}"
+        docs += res.documents(with_ids=False)
+        fitted = fit(docs, "robust").cell_model
+        model = CellModel.from_cell_model(fitted)
+        designed_curve.append({**summary(fitted, truth, len(docs)), "plans": k + 1})
+    needed = next((p["plans"] for p in designed_curve if p["mae"] <= target), None)
+    return {"seed": seed, "random": random_curve, "designed": designed_curve, "target_mae": target,
+            "designed_plans_to_target": needed, "random_executions": random_curve[-1]["executions"],
+            "designed_executions": designed_curve[needed - 1]["executions"] if needed else None,
+            "choose_seconds_max": max(choose_times), "choose_seconds_median": float(np.median(choose_times))}
+
+
+def run_generator(args) -> dict:
+    out = []
+    for seed in range(args.seeds):
+        t0 = time.perf_counter()
+        r = generator_seed(seed, args.plans, args.budget, args.criterion)
+        out.append(r)
+        print(f"seed {seed}: MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} executions); "
+              f"designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} executions); "
+              f"plan choice max {r['choose_seconds_max']:.2f} s; {time.perf_counter() - t0:.0f} s", flush=True)
+    needed = [r["designed_plans_to_target"] or np.inf for r in out]
+    share = [(r["designed_executions"] or np.inf) / r["random_executions"] for r in out]
+    print(f"generator: designed plans to reach the MAE of {args.plans} random plans, per seed {needed}; "
+          f"median {np.median(needed):g} plans, {100 * np.median(share):.0f} % of the executions (target <= 50 %)")
+    return {"kind": "generator", "seeds": out}
+
+
+# -- simulated cell ---------------------------------------------------------------------------------
+
+def run_sim(args) -> dict:
+    """Per seed the curves (with every point's coefficients, for the error against the reference,
+    which `report` computes: the reference can be run at the same time)."""
+    from sim.cell import Cell
+    from sim.experiment import HUMAN_PAIRS, HUMAN_SPLIT, ROBOT_PAIRS, ROBOT_SPLIT, random_plan
+    from sim.plan import run_plan
+
+    def point(model_docs, executions: int, plans: int) -> dict:
+        coef = [[*k, s, se] for k, (s, se) in coefficients(model_docs).items()]
+        return {**curve_point(model_docs, None, executions), "plans": plans, "coef": coef}
+
+    out = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        t1 = time.perf_counter()
+        with Cell(seed=seed) as cell:
+            names = {"robot": cell.robot_name, "human": cell.human_name}
+            units = {cell.robot_name: [tuple(t.format(**names) for t in ROBOT_PAIRS[c]) for c, n in ROBOT_SPLIT.items() for _ in range(n)],
+                     cell.human_name: [tuple(t.format(**names) for t in HUMAN_PAIRS[c]) for c, n in HUMAN_SPLIT.items() for _ in range(n)]}
+            tasks = {a: [t for u in us for t in u] for a, us in units.items()}
+
+            def execute(plan: dict, recipe: str) -> list[dict]:
+                cell.reset()
+                docs = []
+                for ev in run_plan(cell, plan):
+                    doc = ev.to_result()
+                    doc.update(recipe=recipe, date=ev.t_start)
+                    docs.append(doc)
+                return docs
+
+            rng = np.random.default_rng(seed)
+            rdocs, random_curve = [], []
+            for k in range(args.plans):
+                rdocs += execute(random_plan(cell, rng), f"random-{seed}-{k:03d}")
+                if (k + 1) % 5 == 0 or k + 1 == args.plans:
+                    random_curve.append(point(fit(rdocs, "robust").cell_model, len(rdocs), k + 1))
+            target = random_curve[-1]["max_std_err"]
+            ddocs, designed_curve, choose_times = [], [], []
+            model = None
+            for k in range(args.budget):
+                prior = design.design_prior(tasks, model)
+                t2 = time.perf_counter()
+                cands = design.order_candidates(prior, units)
+                best, _ = design.choose(prior, cands, args.criterion)
+                choose_times.append(time.perf_counter() - t2)
+                ddocs += execute(design.plan_sequences(prior, cands[best], units), f"designed-{seed}-{k:03d}")
+                fitted = fit(ddocs, "robust").cell_model
+                model = CellModel.from_cell_model(fitted)
+                designed_curve.append(point(fitted, len(ddocs), k + 1))
+                if designed_curve[-1]["max_std_err"] <= target and len(designed_curve[-1]["coef"]) >= len(random_curve[-1]["coef"]):
+                    break
+        needed = designed_curve[-1]["plans"] if designed_curve[-1]["max_std_err"] <= target else None
+        out.append({"seed": seed, "random": random_curve, "designed": designed_curve, "target_max_std_err": target,
+                    "designed_plans_to_target": needed, "choose_seconds_max": max(choose_times),
+                    "choose_seconds_median": float(np.median(choose_times))})
+        print(f"seed {seed}: max std_err of {args.plans} random plans {target:.4f}; designed reach it with {needed} "
+              f"plans; plan choice max {max(choose_times):.2f} s; {time.perf_counter() - t1:.0f} s", flush=True)
+    return {"kind": "sim", "plans": args.plans, "seeds": out}
+
+
+def sim_reference(args) -> dict:
+    from sim.experiment import run_experiment
+
+    t0 = time.perf_counter()
+    docs = run_experiment(args.reference, seed=1000)
+    Path(args.reference_file).write_text(json.dumps(docs, default=str))
+    print(f"reference: {args.reference} random plans, {len(docs)} executions in {time.perf_counter() - t0:.0f} s: "
+          f"{args.reference_file}")
+    return {"kind": "sim-reference", "plans": args.reference, "results": len(docs)}
+
+
+def sim_report(args) -> dict:
+    """The sim figures of `sim` runs (--inputs) against the reference fit of --reference-file (results
+    JSON, e.g. `python -m sim`'s run_experiment(400, seed=1000))."""
+    ref_docs = json.loads(Path(args.reference_file).read_text())
+    ref_plans = len({d["recipe"] for d in ref_docs})
+    reference = {k: v[0] for k, v in coefficients(fit(ref_docs, "robust").cell_model).items()}
+    seeds = [s for f in args.inputs for s in json.loads(Path(f).read_text())["seeds"]]
+
+    def mae(p: dict) -> float:
+        coef = {tuple(c[:4]): c[4] for c in p["coef"]}
+        return float(np.mean([abs(coef.get(k, 1.0) - v) for k, v in reference.items()]))
+
+    for s in seeds:
+        for p in s["random"] + s["designed"]:
+            p["mae"] = mae(p)
+        r, d = s["random"][-1], s["designed"][-1]
+        print(f"seed {s['seed']}: {r['plans']} random plans: max std_err {r['max_std_err']:.4f}, MAE vs reference "
+              f"{r['mae']:.4f}; designed: {s['designed_plans_to_target']} plans to reach that max std_err "
+              f"(max {d['max_std_err']:.4f}), MAE vs reference {d['mae']:.4f}; plan choice max {s['choose_seconds_max']:.2f} s")
+    needed = [s["designed_plans_to_target"] or np.inf for s in seeds]
+    print(f"sim ({len(seeds)} seeds, reference {ref_plans} random plans, {len(ref_docs)} executions): designed plans to "
+          f"reach the max std_err of the random plans {needed}, median {np.median(needed):g} (target <= 25); MAE vs "
+          f"reference: random median {np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
+          f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}")
+    conv = {"reference": f"{ref_plans} random plans", "reference_plans": ref_plans, "campaigns": {}}
+    for s in seeds:
+        for strategy in ("random", "designed"):
+            conv["campaigns"][f"{strategy}-s{s['seed']}"] = {"strategy": strategy, "curve": s[strategy]}
+    if args.chart:
+        from services.statistics.charts import convergence_chart
+
+        args.chart.write_bytes(convergence_chart(conv, title=f"Simulated cell (ETFA goal), {len(seeds)} seeds: "
+                                                 "random against designed (A-optimal) learning plans"))
+        print(f"chart: {args.chart}")
+    return conv
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report"))
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs")
+    ap.add_argument("--chart", type=Path, default=None, help="sim-report: write the convergence chart here")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--plans", type=int, default=50, help="random plans to compare with")
+    ap.add_argument("--budget", type=int, default=None,
+                    help="designed plans per seed (generator: all run, default --plans/2; sim: most, default --plans)")
+    ap.add_argument("--reference", type=int, default=400, help="sim: random plans of the reference fit")
+    ap.add_argument("--reference-file", default=None, help="sim-reference writes, sim-report reads the reference results (JSON)")
+    ap.add_argument("--criterion", choices=design.CRITERIA, default="A")
+    ap.add_argument("--json", type=Path, default=None, help="write the curves here")
+    args = ap.parse_args()
+    if args.budget is None:
+        args.budget = args.plans // 2 if args.where == "generator" else args.plans
+    if min(args.seeds, args.plans, args.budget, args.reference) < 1:
+        ap.error("--seeds, --plans, --budget and --reference must be >= 1")
+    if args.where == "sim-report" and not (args.inputs and args.reference_file):
+        ap.error("sim-report needs --inputs and --reference-file")
+    if args.where == "sim-reference" and not args.reference_file:
+        ap.error("sim-reference needs --reference-file")
+    result = {"generator": run_generator, "sim": run_sim, "sim-reference": sim_reference,
+              "sim-report": sim_report}[args.where](args)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
