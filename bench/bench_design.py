@@ -51,6 +51,7 @@ def first_reaching(curve: list[dict], key: str, target: float) -> int | None:
 # -- generator ---------------------------------------------------------------------------------------
 
 def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
+    """One seed: the random plans' curve (every 5 plans) and the designed plans' (every plan)."""
     cell = random_cell(seed, n_agents=2, n_tasks=4)
     tasks = {a: cell.tasks(a) for a in cell.agents}
     truth = dict(cell.slowdown)
@@ -68,7 +69,7 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
     designed_curve, choose_times = [], []
     model = None
     for k in range(budget):
-        prior = design.design_prior(tasks, model)
+        prior = design.design_prior(tasks, model, design.idle_gaps(docs))
         t0 = time.perf_counter()
         plan = design.choose_free(prior, tasks, PLAN_LENGTH, rng, criterion)
         choose_times.append(time.perf_counter() - t0)
@@ -88,7 +89,7 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
 
 def run_generator(args) -> dict:
     out = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         t0 = time.perf_counter()
         r = generator_seed(seed, args.plans, args.budget, args.criterion)
         out.append(r)
@@ -104,51 +105,66 @@ def run_generator(args) -> dict:
 
 # -- simulated cell ---------------------------------------------------------------------------------
 
-def run_sim(args) -> dict:
-    """Per seed the curves (with every point's coefficients, for the error against the reference,
-    which `report` computes: the reference can be run at the same time)."""
-    from sim.cell import Cell
-    from sim.experiment import HUMAN_PAIRS, HUMAN_SPLIT, ROBOT_PAIRS, ROBOT_SPLIT, random_plan
+def _sim_cell_goal(cell):
+    from sim.experiment import HUMAN_PAIRS, HUMAN_SPLIT, ROBOT_PAIRS, ROBOT_SPLIT
+
+    names = {"robot": cell.robot_name, "human": cell.human_name}
+    units = {cell.robot_name: [tuple(t.format(**names) for t in ROBOT_PAIRS[c]) for c, n in ROBOT_SPLIT.items() for _ in range(n)],
+             cell.human_name: [tuple(t.format(**names) for t in HUMAN_PAIRS[c]) for c, n in HUMAN_SPLIT.items() for _ in range(n)]}
+    return units, {a: [t for u in us for t in u] for a, us in units.items()}
+
+
+def _execute(cell, plan: dict, recipe: str, log) -> list[dict]:
+    """One plan run from a reset cell; its results, also appended to `log` (JSON lines) as they come."""
     from sim.plan import run_plan
+
+    cell.reset()
+    docs = []
+    for ev in run_plan(cell, plan):
+        doc = ev.to_result()
+        doc.update(recipe=recipe, date=ev.t_start)
+        docs.append(doc)
+    if log is not None:
+        log.write("".join(json.dumps(d, default=str) + "\n" for d in docs))
+        log.flush()
+    return docs
+
+
+def run_sim(args) -> dict:
+    """Per seed: 50 random plans, then designed plans until their max std_err is the random plans'; the
+    curves keep every point's coefficients (`sim-report` measures them against the reference). Every
+    executed plan's results go to --results (JSON lines) as they come."""
+    from sim.cell import Cell
+    from sim.experiment import random_plan
 
     def point(model_docs, executions: int, plans: int) -> dict:
         coef = [[*k, s, se] for k, (s, se) in coefficients(model_docs).items()]
         return {**curve_point(model_docs, None, executions), "plans": plans, "coef": coef}
 
     out = []
+    log = open(args.results, "a") if args.results else None
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         t1 = time.perf_counter()
         with Cell(seed=seed) as cell:
-            names = {"robot": cell.robot_name, "human": cell.human_name}
-            units = {cell.robot_name: [tuple(t.format(**names) for t in ROBOT_PAIRS[c]) for c, n in ROBOT_SPLIT.items() for _ in range(n)],
-                     cell.human_name: [tuple(t.format(**names) for t in HUMAN_PAIRS[c]) for c, n in HUMAN_SPLIT.items() for _ in range(n)]}
-            tasks = {a: [t for u in us for t in u] for a, us in units.items()}
-
-            def execute(plan: dict, recipe: str) -> list[dict]:
-                cell.reset()
-                docs = []
-                for ev in run_plan(cell, plan):
-                    doc = ev.to_result()
-                    doc.update(recipe=recipe, date=ev.t_start)
-                    docs.append(doc)
-                return docs
-
+            units, tasks = _sim_cell_goal(cell)
             rng = np.random.default_rng(seed)
             rdocs, random_curve = [], []
             for k in range(args.plans):
-                rdocs += execute(random_plan(cell, rng), f"random-{seed}-{k:03d}")
-                if (k + 1) % 5 == 0 or k + 1 == args.plans:
+                rdocs += _execute(cell, random_plan(cell, rng), f"random-s{seed}-{k:03d}", log)
+                if (k + 1) % 10 == 0 or k + 1 == args.plans:
                     random_curve.append(point(fit(rdocs, "robust").cell_model, len(rdocs), k + 1))
             target = random_curve[-1]["max_std_err"]
+            print(f"seed {seed}: {args.plans} random plans: max std_err {target:.4f} ({time.perf_counter() - t1:.0f} s)",
+                  flush=True)
             ddocs, designed_curve, choose_times = [], [], []
             model = None
             for k in range(args.budget):
-                prior = design.design_prior(tasks, model)
+                prior = design.design_prior(tasks, model, design.idle_gaps(ddocs))
                 t2 = time.perf_counter()
                 cands = design.order_candidates(prior, units)
                 best, _ = design.choose(prior, cands, args.criterion)
                 choose_times.append(time.perf_counter() - t2)
-                ddocs += execute(design.plan_sequences(prior, cands[best], units), f"designed-{seed}-{k:03d}")
+                ddocs += _execute(cell, design.plan_sequences(prior, cands[best], units), f"designed-s{seed}-{k:03d}", log)
                 fitted = fit(ddocs, "robust").cell_model
                 model = CellModel.from_cell_model(fitted)
                 designed_curve.append(point(fitted, len(ddocs), k + 1))
@@ -160,45 +176,64 @@ def run_sim(args) -> dict:
                     "choose_seconds_median": float(np.median(choose_times))})
         print(f"seed {seed}: max std_err of {args.plans} random plans {target:.4f}; designed reach it with {needed} "
               f"plans; plan choice max {max(choose_times):.2f} s; {time.perf_counter() - t1:.0f} s", flush=True)
+        if args.json:  # after every seed: a run stopped early keeps its finished seeds
+            args.json.write_text(json.dumps({"kind": "sim", "plans": args.plans, "seeds": out}) + "\n")
     return {"kind": "sim", "plans": args.plans, "seeds": out}
 
 
 def sim_reference(args) -> dict:
-    from sim.experiment import run_experiment
+    """Random plans (seed 1000) into --results (JSON lines), one plan at a time, until --reference plans."""
+    from sim.cell import Cell
+    from sim.experiment import random_plan
 
     t0 = time.perf_counter()
-    docs = run_experiment(args.reference, seed=1000)
-    Path(args.reference_file).write_text(json.dumps(docs, default=str))
-    print(f"reference: {args.reference} random plans, {len(docs)} executions in {time.perf_counter() - t0:.0f} s: "
-          f"{args.reference_file}")
-    return {"kind": "sim-reference", "plans": args.reference, "results": len(docs)}
+    rng = np.random.default_rng(1000)
+    with Cell(seed=1000) as cell, open(args.results, "a") as log:
+        for k in range(args.reference):
+            _execute(cell, random_plan(cell, rng), f"reference-{k:03d}", log)
+    print(f"reference: {args.reference} random plans in {time.perf_counter() - t0:.0f} s: {args.results}")
+    return {"kind": "sim-reference", "plans": args.reference}
+
+
+def _read_lines(paths) -> list[dict]:
+    return [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line.strip()]
 
 
 def sim_report(args) -> dict:
-    """The sim figures of `sim` runs (--inputs) against the reference fit of --reference-file (results
-    JSON, e.g. `python -m sim`'s run_experiment(400, seed=1000))."""
-    ref_docs = json.loads(Path(args.reference_file).read_text())
-    ref_plans = len({d["recipe"] for d in ref_docs})
-    reference = {k: v[0] for k, v in coefficients(fit(ref_docs, "robust").cell_model).items()}
+    """The sim figures of `sim` runs (--inputs) against the reference fit: the random plans of --reference-file
+    (JSON lines of sim-reference) plus, for each seed, the other seeds' random plans in --pool files (JSON
+    lines of sim --results): independent of the seed measured."""
     seeds = [s for f in args.inputs for s in json.loads(Path(f).read_text())["seeds"]]
+    base = _read_lines([args.reference_file]) if args.reference_file else []
+    pool = [d for d in _read_lines(args.pool) if d["recipe"].startswith("random-")]
+    refs = {}
+    for s in seeds:
+        own = f"random-s{s['seed']}-"
+        docs = base + [d for d in pool if not d["recipe"].startswith(own)]
+        plans = len({d["recipe"] for d in docs})
+        refs[s["seed"]] = (plans, {k: v[0] for k, v in coefficients(fit(docs, "robust").cell_model).items()})
 
-    def mae(p: dict) -> float:
+    def mae(p: dict, reference: dict) -> float:
         coef = {tuple(c[:4]): c[4] for c in p["coef"]}
         return float(np.mean([abs(coef.get(k, 1.0) - v) for k, v in reference.items()]))
 
     for s in seeds:
+        ref_plans, reference = refs[s["seed"]]
         for p in s["random"] + s["designed"]:
-            p["mae"] = mae(p)
+            p["mae"] = mae(p, reference)
         r, d = s["random"][-1], s["designed"][-1]
         print(f"seed {s['seed']}: {r['plans']} random plans: max std_err {r['max_std_err']:.4f}, MAE vs reference "
               f"{r['mae']:.4f}; designed: {s['designed_plans_to_target']} plans to reach that max std_err "
-              f"(max {d['max_std_err']:.4f}), MAE vs reference {d['mae']:.4f}; plan choice max {s['choose_seconds_max']:.2f} s")
+              f"(max {d['max_std_err']:.4f}), MAE vs reference {d['mae']:.4f}; reference {ref_plans} random plans; "
+              f"plan choice max {s['choose_seconds_max']:.2f} s")
     needed = [s["designed_plans_to_target"] or np.inf for s in seeds]
-    print(f"sim ({len(seeds)} seeds, reference {ref_plans} random plans, {len(ref_docs)} executions): designed plans to "
-          f"reach the max std_err of the random plans {needed}, median {np.median(needed):g} (target <= 25); MAE vs "
-          f"reference: random median {np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
+    ref_counts = sorted({refs[s["seed"]][0] for s in seeds})
+    print(f"sim ({len(seeds)} seeds; references of {ref_counts} random plans): designed plans to reach the max std_err "
+          f"of the random plans {needed}, median {np.median(needed):g} (target <= 25); MAE vs reference: random median "
+          f"{np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
           f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}")
-    conv = {"reference": f"{ref_plans} random plans", "reference_plans": ref_plans, "campaigns": {}}
+    conv = {"reference": f"{min(ref_counts)}-{max(ref_counts)} independent random plans",
+            "reference_plans": max(ref_counts), "campaigns": {}}
     for s in seeds:
         for strategy in ("random", "designed"):
             conv["campaigns"][f"{strategy}-s{s['seed']}"] = {"strategy": strategy, "curve": s[strategy]}
@@ -222,7 +257,10 @@ def main() -> int:
     ap.add_argument("--budget", type=int, default=None,
                     help="designed plans per seed (generator: all run, default --plans/2; sim: most, default --plans)")
     ap.add_argument("--reference", type=int, default=400, help="sim: random plans of the reference fit")
-    ap.add_argument("--reference-file", default=None, help="sim-reference writes, sim-report reads the reference results (JSON)")
+    ap.add_argument("--reference-file", default=None, help="sim-report: the results of sim-reference (JSON lines)")
+    ap.add_argument("--results", default=None, help="sim, sim-reference: append every plan's results here (JSON lines)")
+    ap.add_argument("--pool", nargs="*", default=[], help="sim-report: results of sim runs whose random plans join "
+                    "the reference of the other seeds")
     ap.add_argument("--criterion", choices=design.CRITERIA, default="A")
     ap.add_argument("--json", type=Path, default=None, help="write the curves here")
     args = ap.parse_args()
@@ -230,13 +268,13 @@ def main() -> int:
         args.budget = args.plans // 2 if args.where == "generator" else args.plans
     if min(args.seeds, args.plans, args.budget, args.reference) < 1:
         ap.error("--seeds, --plans, --budget and --reference must be >= 1")
-    if args.where == "sim-report" and not (args.inputs and args.reference_file):
-        ap.error("sim-report needs --inputs and --reference-file")
-    if args.where == "sim-reference" and not args.reference_file:
-        ap.error("sim-reference needs --reference-file")
+    if args.where == "sim-report" and not (args.inputs and (args.reference_file or args.pool)):
+        ap.error("sim-report needs --inputs and --reference-file or --pool")
+    if args.where == "sim-reference" and not args.results:
+        ap.error("sim-reference needs --results")
     result = {"generator": run_generator, "sim": run_sim, "sim-reference": sim_reference,
               "sim-report": sim_report}[args.where](args)
-    if args.json:
+    if args.json and args.where != "sim":
         args.json.write_text(json.dumps(result, indent=1) + "\n")
     return 0
 

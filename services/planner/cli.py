@@ -94,9 +94,14 @@ def solve(
     dispatch: bool = typer.Option(False, "--dispatch", help="run the plan on the stack and wait until it ends"),
     replan: bool = typer.Option(True, "--replan/--no-replan", help="let the planner service re-plan the run"),
     run_timeout: float = typer.Option(900.0, "--run-timeout", help="with --dispatch: seconds to wait for the run"),
+    explore_fraction: Optional[float] = typer.Option(
+        None, "--explore", help="explore for the cell model: the most informative plan near the planned one whose "
+        "predicted makespan is at most (1 + this) times its, e.g. 0.03 (the summary says what it costs and brings)"),
 ) -> None:
     """Plan GOAL and print (or --out) the plan JSON; a one-line summary goes to stderr."""
     try:
+        if explore_fraction is not None and not 0 <= explore_fraction <= 1:
+            _fail(f"--explore must be a fraction between 0 and 1, not {explore_fraction:g}")
         if mode not in MODES:
             _fail(f"--mode must be one of {', '.join(MODES)}, not {mode!r}")
         if not goal.is_file():
@@ -140,6 +145,11 @@ def solve(
                 cell = cfg.cell
             plan = solve_goal(goal_obj, model, mode, time_limit=time_limit, time_unit=time_unit, num_workers=workers,
                               seed=seed, avoid_pairs=pairs, avoid_threshold=avoid_threshold, cell=cell, recipe=recipe)
+            if explore_fraction is not None:
+                from .exploration import explore
+                from .prediction import DEFAULT_SAMPLES
+
+                plan = explore(goal_obj, model, plan, explore_fraction, seed=seed, samples=DEFAULT_SAMPLES)
             plan_id = None
             if store is not None and (from_store or dispatch):
                 plan_id = _store_plan(store, plan, goal_obj, replan)
@@ -158,6 +168,12 @@ def solve(
                        f"{p['status']}, objective {p['objective']:.2f} s, bound {p['bound']:.2f} s, "
                        f"gap {100 * p['gap']:.1f} %, {p['solve_time']:.2f} s" + (f", wrote {out}" if out else "")
                        + (f", stored as plan {plan_id}" if plan_id else ""), err=True)
+            if "exploration" in p:
+                x = p["exploration"]
+                typer.echo(f"exploration (at most +{100 * x['max_increase']:g} %): predicted makespan "
+                           f"{100 * x['makespan_increase']:+.2f} % over the production plan's {x['production_makespan']:.2f} s, "
+                           f"expected information {x['information']:.3f} nats (production plan: "
+                           f"{x['production_information']:.3f}), {x['candidates']} candidates within the bound", err=True)
             for w in model.warnings:
                 typer.echo(f"warning: {w}", err=True)
             if dispatch:

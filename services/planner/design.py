@@ -36,6 +36,8 @@ DEFAULT_CV = 0.1            # its spread over its nominal duration
 DEFAULT_LOSS_CV = 0.2       # the model's prior median of ω
 MIN_RATE = 0.05             # the planner's floor on a progress rate
 CRITERIA = ("A", "D")
+MIN_GAP = 1e-3             # s: a cell whose gaps are all shorter runs back to back
+GAP_SAMPLES = 8             # timelines per candidate when the cell idles between tasks
 
 TaskKey = tuple[str, str]
 
@@ -52,6 +54,7 @@ class DesignPrior:
     noise: np.ndarray           # (n,) σ_t
     loss_cv: np.ndarray         # (n,) ω_t
     pair: np.ndarray            # (n, n) bool: u is another agent's task (a coefficient s_tu exists)
+    gaps: np.ndarray | None = None   # observed idle gaps (s) before executions: timelines sample them
 
     @property
     def n(self) -> int:
@@ -70,10 +73,11 @@ class DesignPrior:
         return np.where(self.pair, sd, np.nan)
 
 
-def design_prior(tasks: Mapping[str, Sequence[str]], model: CellModel | None = None) -> DesignPrior:
+def design_prior(tasks: Mapping[str, Sequence[str]], model: CellModel | None = None,
+                 gaps: np.ndarray | None = None) -> DesignPrior:
     """The prior for the agents' tasks ({agent: [task, …]}) from the cell model's posterior (its
     (log W, phase log s) covariance reduced to each pair's mean log s); a task or pair the model does
-    not know yet gets the model's own prior."""
+    not know yet gets the model's own prior. gaps: observed idle gaps (idle_gaps), if any."""
     keys = [(a, t) for a, names in tasks.items() for t in dict.fromkeys(names)]
     n = len(keys)
     agent_of = np.array([list(tasks).index(a) for a, _ in keys])
@@ -113,53 +117,79 @@ def design_prior(tasks: Mapping[str, Sequence[str]], model: CellModel | None = N
     noise = np.where(np.isfinite(noise) & (noise > 0), noise, DEFAULT_CV * work)
     log_s = np.where(pair, log_s, 0.0)
     info = np.linalg.inv(cov)
-    return DesignPrior(keys, work, log_s, info, noise, loss, pair)
+    return DesignPrior(keys, work, log_s, info, noise, loss, pair,
+                       None if gaps is None or not (np.asarray(gaps) > MIN_GAP).any() else np.asarray(gaps, dtype=float))
 
 
-def timelines(prior: DesignPrior, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def timelines(prior: DesignPrior, plans: np.ndarray, gaps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Start and end of every execution of K candidate plans, (K, A, L) task indices into prior.keys
-    (-1: no task), each agent running its list back to back from 0 under the posterior means (the rate
-    law: 1/s_tu while the other agent runs u, rates of several others multiplied). Returns (start, end),
-    NaN where there is no task. One numpy step per event for all candidates."""
+    (-1: no task), each agent running its list from 0 under the posterior means (the rate law: 1/s_tu
+    while the other agent runs u, rates of several others multiplied), idle for gaps[k, a, l] seconds
+    before its l-th task (default none). Returns (start, end), NaN where there is no task. One numpy step
+    per event for all candidates."""
     K, A, L = plans.shape
     rate = np.ones((prior.n + 1, prior.n + 1))           # index n: idle
     rate[:-1, :-1] = np.where(prior.pair, np.exp(-prior.log_s), 1.0)
     work = np.r_[prior.work, 0.0]
     task = np.where(plans >= 0, plans, prior.n)
     length = (plans >= 0).sum(axis=2)
+    gaps = np.zeros((K, A, L)) if gaps is None else gaps
     start = np.full((K, A, L), np.nan)
     end = np.full((K, A, L), np.nan)
     pos = np.zeros((K, A), dtype=np.int64)
     kk, aa = np.arange(K)[:, None], np.arange(A)[None, :]
-    running = pos < length
-    remaining = np.where(running, work[task[:, :, 0]], 0.0)
-    start[:, :, 0] = np.where(running, 0.0, np.nan)
+    live = length > 0
+    working = np.zeros((K, A), dtype=bool)               # else idle before task pos
+    remaining = np.where(live, gaps[:, :, 0], 0.0)
     now = np.zeros(K)
-    for _ in range(2 * A * L + 1):
-        if not running.any():
+    for _ in range(2 * A * L + 1):                       # every step ends a gap or a task
+        if not live.any():
             break
-        current = np.where(running, task[kk, aa, np.minimum(pos, L - 1)], prior.n)
+        current = np.where(working, task[kk, aa, np.minimum(pos, L - 1)], prior.n)
         speed = np.ones((K, A))
         for a in range(A):
             for b in range(A):
                 if b != a:
                     speed[:, a] *= rate[current[:, a], current[:, b]]
-        speed = np.maximum(speed, MIN_RATE)
-        tte = np.where(running, remaining / speed, np.inf)
+        speed = np.where(working, np.maximum(speed, MIN_RATE), 1.0)
+        tte = np.where(live, remaining / speed, np.inf)
         dt = tte.min(axis=1)
         dt = np.where(np.isfinite(dt), dt, 0.0)
-        fire = running & (tte <= dt[:, None] * (1 + 1e-12) + 1e-12)
-        remaining = np.where(running, remaining - dt[:, None] * speed, 0.0)
+        fire = live & (tte <= dt[:, None] * (1 + 1e-12) + 1e-12)
+        remaining = np.where(live, remaining - dt[:, None] * speed, 0.0)
         now = now + dt
         k_idx, a_idx = np.nonzero(fire)
-        end[k_idx, a_idx, pos[k_idx, a_idx]] = now[k_idx]
-        pos[k_idx, a_idx] += 1
-        more = pos[k_idx, a_idx] < length[k_idx, a_idx]
-        kn, an = k_idx[more], a_idx[more]
-        start[kn, an, pos[kn, an]] = now[kn]
-        remaining[kn, an] = work[task[kn, an, pos[kn, an]]]
-        running[k_idx[~more], a_idx[~more]] = False
+        begins = ~working[k_idx, a_idx]
+        kb, ab = k_idx[begins], a_idx[begins]
+        start[kb, ab, pos[kb, ab]] = now[kb]
+        working[kb, ab] = True
+        remaining[kb, ab] = work[task[kb, ab, pos[kb, ab]]]
+        ke, ae = k_idx[~begins], a_idx[~begins]
+        end[ke, ae, pos[ke, ae]] = now[ke]
+        working[ke, ae] = False
+        pos[ke, ae] += 1
+        more = pos[ke, ae] < length[ke, ae]
+        live[ke[~more], ae[~more]] = False
+        kn, an = ke[more], ae[more]
+        remaining[kn, an] = gaps[kn, an, pos[kn, an]]
     return start, end
+
+
+def idle_gaps(results: Iterable[Mapping]) -> np.ndarray:
+    """The idle time of each agent before each of its executions in task results (since the run's first
+    start, or its own last end): the gaps designed plans' timelines are sampled with."""
+    runs: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    first: dict[str, float] = {}
+    for r in results:
+        key = (str(r["recipe"]), str(r["agent"]))
+        runs.setdefault(key, []).append((float(r["t_start"]), float(r["t_end"])))
+        first[key[0]] = min(first.get(key[0], math.inf), float(r["t_start"]))
+    out = []
+    for (recipe, _), spans in runs.items():
+        spans.sort()
+        ends = np.r_[first[recipe], [e for _, e in spans[:-1]]]
+        out.append(np.maximum(np.array([s for s, _ in spans]) - ends, 0.0))
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def plan_information(prior: DesignPrior, tasks: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -184,22 +214,32 @@ def plan_information(prior: DesignPrior, tasks: np.ndarray, start: np.ndarray, e
     return np.einsum("ket,kei,kej->ktij", onehot.astype(float), g, g, optimize=True)
 
 
-def score(prior: DesignPrior, plans: np.ndarray, criterion: str = "A") -> tuple[np.ndarray, np.ndarray]:
-    """Per candidate (K, A, L): the criterion after it (lower is better) and its predicted makespan."""
+def score(prior: DesignPrior, plans: np.ndarray, criterion: str = "A", samples: int = GAP_SAMPLES,
+          seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Per candidate (K, A, L): the criterion after it (lower is better) and its predicted makespan (with
+    observed gaps: the information averaged over `samples` timelines with gaps drawn from them)."""
     if criterion not in CRITERIA:
         raise ValueError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
     # many tiny matrices: BLAS threads only cost here (as in the cell model's fit), the more so on a loaded machine
     with threadpool_limits(limits=1, user_api="blas"):
-        info, end = _posterior_info(prior, plans)
+        info, end = _posterior_info(prior, plans, samples, seed)
         return criterion_value(prior, info, criterion), np.nanmax(end, axis=1)
 
 
-def _posterior_info(prior: DesignPrior, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, n, 1 + n, 1 + n) information after each candidate, and (K, E) its executions' predicted ends."""
-    start, end = timelines(prior, plans)
-    K = plans.shape[0]
-    start, end = start.reshape(K, -1), end.reshape(K, -1)
-    return prior.info[None] + plan_information(prior, plans.reshape(K, -1), start, end), end
+def _posterior_info(prior: DesignPrior, plans: np.ndarray, samples: int = GAP_SAMPLES,
+                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(K, n, 1 + n, 1 + n) expected information after each candidate, and (K, E) its executions' mean
+    predicted ends."""
+    K, A, L = plans.shape
+    S = samples if prior.gaps is not None and samples > 1 else 1
+    reps = np.repeat(plans, S, axis=0)
+    gaps = None
+    if prior.gaps is not None:
+        gaps = np.random.default_rng(seed).choice(prior.gaps, size=reps.shape)
+    start, end = timelines(prior, reps, gaps)
+    start, end = start.reshape(K * S, -1), end.reshape(K * S, -1)
+    info = plan_information(prior, reps.reshape(K * S, -1), start, end).reshape(K, S, prior.n, prior.n + 1, prior.n + 1)
+    return prior.info[None] + info.mean(axis=1), end.reshape(K, S, -1).mean(axis=1)
 
 
 def criterion_value(prior: DesignPrior, info: np.ndarray, criterion: str = "A") -> np.ndarray:

@@ -31,7 +31,9 @@ from services.runtime import store as st
 from services.runtime.bus import Bus, BusError, RemoteError, RequestError
 
 from .errors import PlanningError
+from .exploration import explore
 from .goal import goal_from_dict, parse_goal_text
+from .prediction import DEFAULT_SAMPLES
 from .replan import RunTracker, replan_run
 from .solver import MODES, solve_goal
 from .storage import load_model, load_properties, plan_document
@@ -89,6 +91,9 @@ class PlannerService:
             plan = solve_goal(goal, model, mode, time_limit=time_limit, time_unit=self.cfg.planner_time_unit,
                               num_workers=self.cfg.planner_workers, seed=int(req.get("seed", 0)), cell=self.cfg.cell,
                               recipe=req.get("recipe"))
+            if req.get("explore") is not None:
+                plan = explore(goal, model, plan, float(req["explore"]), seed=int(req.get("seed", 0)),
+                               samples=DEFAULT_SAMPLES)
         except PlanningError as exc:
             raise RequestError("invalid", str(exc)) from None
         except st.StoreUnavailable:

@@ -61,6 +61,7 @@ class StatisticsService:
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)
+        self._convergence: tuple[tuple, dict[str, Any]] | None = None  # (results counted, reference), curves
 
     @property
     def incremental(self) -> bool:
@@ -268,10 +269,14 @@ class StatisticsService:
             if kind == "convergence":
                 from .convergence import convergence
 
-                results = self._results()
-                if not results:
-                    raise RequestError("not_found", "no task results in this cell yet")
-                data = charts.convergence_chart(convergence(results, req.get("reference")), fmt)
+                with self._lock:
+                    key = (len(self._seen), req.get("reference"))
+                if self._convergence is None or self._convergence[0] != key:  # a dozen refits per campaign
+                    results = self._results()
+                    if not results:
+                        raise RequestError("not_found", "no task results in this cell yet")
+                    self._convergence = (key, convergence(results, req.get("reference")))
+                data = charts.convergence_chart(self._convergence[1], fmt)
             elif kind in ("durations", "timeline"):
                 results = self._results()
                 if not results:

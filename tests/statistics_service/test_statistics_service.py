@@ -128,3 +128,38 @@ def test_cell_model_kept_current_from_every_stored_result(stats):
         return d if d["results"] == 1225 else None
     d = wait_until(counted, 15, what="cell model refitted after the new result")
     assert d["counter"] == stored[("human_right_arm", "place_white_box")]["counter"] + 1
+
+
+def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
+    """Two learning campaigns in the store (recipes <campaign>-NNN, one designed): the statistics service
+    draws their convergence, over the bus and at GET /charts/convergence.png; an unknown reference
+    campaign and a cell without campaigns are 'not found' (HTTP 404)."""
+    import httpx
+
+    from harness import free_port, wait_port
+    from services.statistics import random_cell, simulate
+
+    port = free_port()
+    start([sys.executable, "-m", "services.statistics"], stack_env, "stats")
+    api = start([sys.executable, "-m", "services.api"], {**stack_env, "HRC_API_PORT": str(port)}, "api")
+    wait_port(port, api.p)
+    cell = random_cell(2, n_agents=2, n_tasks=3)
+    with Bus(cfg, "test") as bus, Store(cfg) as store, httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300) as client:
+        wait_until(lambda: "statistics" in bus.alive_services(0.3), 20, what="statistics alive")
+        assert client.get("/charts/convergence.png").status_code == 404  # no results yet
+        docs = []
+        for k, campaign in enumerate(("learn-20260101T000000-s0", "learn-20260101T000000-s0-designed")):
+            res = simulate(cell, 3, 6, seed=k, t0=1.8e9 + 1e6 * k)
+            for d in res.documents(with_ids=False):
+                n = int(d["recipe"].rsplit("_", 1)[1])
+                docs.append({**d, "recipe": f"{campaign}-{n:03d}", "idempotency_key": f"{campaign}/{len(docs)}"})
+        inserted, _ = store.insert_results(docs)
+        assert len(inserted) == len(docs)
+        reply = bus.request(bus.key("statistics", "chart"), {"kind": "convergence"}, timeout=300)
+        assert base64.b64decode(reply["data"]).startswith(b"\x89PNG")
+        r = client.get("/charts/convergence.png", params={"reference": "learn-20260101T000000-s0-designed"})
+        assert r.status_code == 200 and r.content.startswith(b"\x89PNG"), r.text[:300]
+        assert client.get("/charts/convergence.svg", params={"reference": "learn-20260101T000000-s0-designed"}
+                          ).content.startswith(b"<?xml")  # the same curves: not refitted
+        r = client.get("/charts/convergence.png", params={"reference": "learn-nope"})
+        assert r.status_code == 404 and "unknown reference campaign" in r.text
