@@ -12,14 +12,19 @@ sim: the pybullet cell (sim/, the ETFA goal: the robot 4 orange + 2 blue pick/pl
 their max std_err reaches the random plans' (budget 50). Prints the plans needed (target: median
 <= 25) and both fits' mean absolute error against the reference.
 
-Both write the convergence curves (JSON) for the chart: `--json out.json`, `--chart docs/convergence.png`.
+explore: mosaic-24 planned with the cell model of the authors' results, then the exploration option
+(planner/exploration.py) within +1, +3 and +5 %: predicted makespan increase and expected information
+(nats) of the production and the explored plan.
+
+generator and sim write the convergence curves (JSON) for the chart: `--json out.json`, `--chart docs/convergence.png`.
 
 Run: PYTHONPATH=. .venv/bin/python bench/bench_design.py generator [--seeds 5]
      PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-reference --reference 400 --reference-file ref.json
      PYTHONPATH=. .venv/bin/python bench/bench_design.py sim --seeds 5 --json sim.json   (seeds may run in parallel:
          --first-seed 2 --seeds 2 --json sim2.json)
      PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-report --inputs sim*.json --reference-file ref.json \
-         --chart docs/convergence.png"""
+         --chart docs/convergence.png
+     PYTHONPATH=. .venv/bin/python bench/bench_design.py explore --seeds 3   (exploration on mosaic-24)"""
 from __future__ import annotations
 
 import argparse
@@ -246,9 +251,34 @@ def sim_report(args) -> dict:
     return conv
 
 
+def run_explore(args) -> dict:
+    """mosaic-24 planned with the cell model of the authors' results (shared/data/safety_areas), then
+    explored within each bound: predicted makespan increase and expected information per plan."""
+    from services.planner import load_goal, load_task_properties
+    from services.planner.exploration import explore
+    from services.planner.solver import solve_goal
+    from services.runtime import extjson
+
+    data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "safety_areas"
+    model = CellModel.from_cell_model(fit(extjson.read_documents(data / "task_results.json"), "robust").cell_model)
+    goal = load_goal(Path(__file__).resolve().parents[1] / "services" / "planner" / "goals" / "mosaic24.yaml",
+                     load_task_properties(data / "task_properties.json"))
+    rows = []
+    for seed in range(args.seeds):
+        plan = solve_goal(goal, model, "synergy", time_limit=5.0, seed=seed, samples=0)
+        for bound in (0.01, 0.03, 0.05):
+            x = explore(goal, model, plan, bound, seed=seed).planner["exploration"]
+            rows.append({"seed": seed, **x})
+            print(f"mosaic-24 seed {seed}, at most +{100 * bound:g} %: predicted makespan {x['production_makespan']:.2f} s "
+                  f"-> {x['production_makespan'] * (1 + x['makespan_increase']):.2f} s ({100 * x['makespan_increase']:+.2f} %), "
+                  f"expected information {x['production_information']:.3f} -> {x['information']:.3f} nats "
+                  f"({x['candidates']} candidates within the bound, {x['time']:.1f} s)", flush=True)
+    return {"kind": "explore", "rows": rows}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report"))
+    ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report", "explore"))
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs")
     ap.add_argument("--chart", type=Path, default=None, help="sim-report: write the convergence chart here")
@@ -273,7 +303,7 @@ def main() -> int:
     if args.where == "sim-reference" and not args.results:
         ap.error("sim-reference needs --results")
     result = {"generator": run_generator, "sim": run_sim, "sim-reference": sim_reference,
-              "sim-report": sim_report}[args.where](args)
+              "sim-report": sim_report, "explore": run_explore}[args.where](args)
     if args.json and args.where != "sim":
         args.json.write_text(json.dumps(result, indent=1) + "\n")
     return 0
