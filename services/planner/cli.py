@@ -12,7 +12,7 @@ gives a predicted mean makespan and 90 % interval besides the point prediction. 
 --properties) ``solve`` reads the cell's model from the store (HRC_MONGO_URL, HRC_MONGO_DB, HRC_CELL:
 the cell model, or the paper's collections with --model paper) and stores the plan in ``plans``;
 ``--dispatch`` then runs it on the stack (the dispatcher, over Zenoh) until it ends and prints the
-executed makespan from the stored results. Errors exit with status 2 and one line on stderr.
+executed makespan from the dispatcher's record of the run. Errors exit with status 2 and one line on stderr.
 """
 from __future__ import annotations
 
@@ -251,10 +251,11 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     """Submit the plan, follow it until it ends, print the executed makespan."""
     import zenoh
 
+    from services.runtime.access import OPERATOR
     from services.runtime.bus import Bus, BusError, RemoteError
-    from services.runtime.store import StoreUnavailable
+    from services.runtime.plan_runs import executed_makespan
 
-    from .remote import executed_makespan, follow_run, subscribe_events
+    from .remote import follow_run, subscribe_events
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -265,7 +266,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             typer.echo(f"re-planned ({len(replans)})", err=True)
 
     try:
-        with Bus(cfg, "hrc-plan") as bus:
+        with Bus(cfg, OPERATOR) as bus:
             events = subscribe_events(bus)
             try:
                 reply = bus.request(bus.key("dispatcher", "plan"), doc, timeout=30)
@@ -282,15 +283,12 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(str(exc))
             try:
                 run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
-                n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
-            except BusError:
-                n_replans = len(replans)
+            except BusError as exc:
+                _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
     except zenoh.ZError as exc:
         _fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}")
-    try:
-        makespan, n = executed_makespan(store, recipe)
-    except StoreUnavailable as exc:
-        _unreachable(store, exc)
+    n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
+    makespan, n = executed_makespan(run)
     if end["status"] != "finished":
         _fail(f"plan run {recipe} {end['status']}: {end['reason']}")
     predicted = doc["planner"]["predicted_makespan"]
