@@ -71,13 +71,14 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
     target = random_curve[-1]["mae"]
     rng = np.random.default_rng(seed + 200)
     docs: list[dict] = []
-    designed_curve, choose_times = [], []
+    designed_curve, choose_times, choose_cpu = [], [], []
     model = None
     for k in range(budget):
         prior = design.design_prior(tasks, model, design.idle_gaps(docs))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plan = design.choose_free(prior, tasks, PLAN_LENGTH, rng, criterion)
         choose_times.append(time.perf_counter() - t0)
+        choose_cpu.append(time.process_time() - c0)
         within = np.array([[tasks[a].index(prior.keys[t][1]) for t in row] for a, row in zip(cell.agents, plan)])
         res = simulate(cell, 1, PLAN_LENGTH, seed=seed * 1000 + k, t0=1.8e9 + 1e4 * k, plans=within[None])
         res.recipe_prefix = f"designed{k:03d}"
@@ -89,7 +90,8 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
     return {"seed": seed, "random": random_curve, "designed": designed_curve, "target_mae": target,
             "designed_plans_to_target": needed, "random_executions": random_curve[-1]["executions"],
             "designed_executions": designed_curve[needed - 1]["executions"] if needed else None,
-            "choose_seconds_max": max(choose_times), "choose_seconds_median": float(np.median(choose_times))}
+            "choose_seconds_max": max(choose_times), "choose_seconds_median": float(np.median(choose_times)),
+            "choose_cpu_seconds_max": max(choose_cpu), "choose_cpu_seconds_median": float(np.median(choose_cpu))}
 
 
 def run_generator(args) -> dict:
@@ -100,11 +102,20 @@ def run_generator(args) -> dict:
         out.append(r)
         print(f"seed {seed}: MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} executions); "
               f"designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} executions); "
-              f"plan choice max {r['choose_seconds_max']:.2f} s; {time.perf_counter() - t0:.0f} s", flush=True)
+              f"plan choice max {r['choose_seconds_max']:.2f} s wall, {r['choose_cpu_seconds_max']:.2f} s CPU (median "
+              f"{r['choose_cpu_seconds_median']:.2f} s CPU); {time.perf_counter() - t0:.0f} s", flush=True)
     needed = [r["designed_plans_to_target"] or np.inf for r in out]
     share = [(r["designed_executions"] or np.inf) / r["random_executions"] for r in out]
     print(f"generator: designed plans to reach the MAE of {args.plans} random plans, per seed {needed}; "
           f"median {np.median(needed):g} plans, {100 * np.median(share):.0f} % of the executions (target <= 50 %)")
+    if args.chart:
+        from services.statistics.charts import convergence_chart
+
+        conv = {"reference": "the planted slowdowns", "campaigns": {
+            f"{strategy}-s{r['seed']}": {"strategy": strategy, "curve": r[strategy]} for r in out for strategy in ("random", "designed")}}
+        args.chart.write_bytes(convergence_chart(conv, title=f"Rate-process generator, {len(out)} seeds: random against "
+                                                 "designed (A-optimal) learning plans"))
+        print(f"chart: {args.chart}")
     return {"kind": "generator", "seeds": out}
 
 
@@ -281,7 +292,7 @@ def main() -> int:
     ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report", "explore"))
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs")
-    ap.add_argument("--chart", type=Path, default=None, help="sim-report: write the convergence chart here")
+    ap.add_argument("--chart", type=Path, default=None, help="generator, sim-report: write the convergence chart here")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--plans", type=int, default=50, help="random plans to compare with")
     ap.add_argument("--budget", type=int, default=None,

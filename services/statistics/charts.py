@@ -250,8 +250,7 @@ def convergence_chart(conv: dict[str, Any], fmt: str = "png", title: str | None 
         if err:
             ax2.plot(*zip(*err), "o-", ms=2.5, color=colour, lw=1.2, alpha=0.8,
                      label=c["strategy"] if first else None)
-    for a, label in ((ax, "std_err of the synergy coefficients"),
-                     (ax2, f"mean |s - s_ref| (reference: {conv.get('reference_plans', '?')} plans)")):
+    for a, label in ((ax, "std_err of the synergy coefficients"), (ax2, "mean |s - s_ref| over the coefficients")):
         a.set_yscale("log")
         a.set_xlabel("task executions")
         a.set_ylabel(label)

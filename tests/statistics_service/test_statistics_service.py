@@ -145,7 +145,8 @@ def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
     api = start([sys.executable, "-m", "services.api"], {**stack_env, "HRC_API_PORT": str(port)}, "api")
     wait_port(port, api.p)
     cell = random_cell(2, n_agents=2, n_tasks=3)
-    with Bus(cfg, "test") as bus, Store(cfg) as store, httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300) as client:
+    with Bus(cfg, "operator") as bus, Store(cfg) as store, \
+            httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300) as client:
         wait_until(lambda: "statistics" in bus.alive_services(0.3), 20, what="statistics alive")
         assert client.get("/charts/convergence.png").status_code == 404  # no results yet
         docs = []
@@ -156,6 +157,10 @@ def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
                 docs.append({**d, "recipe": f"{campaign}-{n:03d}", "idempotency_key": f"{campaign}/{len(docs)}"})
         inserted, _ = store.insert_results(docs)
         assert len(inserted) == len(docs)
+        with Bus(cfg, "task_manager") as tm:  # announced as the task manager does
+            for d in docs:
+                tm.publish(tm.key("results", "stored"), {"result": {**d, "cell": cfg.cell}}, "result_stored")
+        wait_until(lambda: store.count("cell_model") == 6, 60, what="the statistics service counted the results")
         reply = bus.request(bus.key("statistics", "chart"), {"kind": "convergence"}, timeout=300)
         assert base64.b64decode(reply["data"]).startswith(b"\x89PNG")
         r = client.get("/charts/convergence.png", params={"reference": "learn-20260101T000000-s0-designed"})
