@@ -61,10 +61,12 @@ def random_plan(rng: random.Random, recipe: str) -> dict[str, Any]:
     return goal_plan(orders, recipe)
 
 
-def designed_plan(model_docs: list[dict[str, Any]], recipe: str, criterion: str = "A") -> tuple[dict[str, Any], float]:
+def designed_plan(model_docs: list[dict[str, Any]], recipe: str, criterion: str = "A",
+                  timings: list[dict[str, Any]] = ()) -> tuple[dict[str, Any], float]:
     """The goal's most informative plan for the cell model (services.planner.design: every distinct
     order of each agent's pairs scored against the posterior of `model_docs`, the cell_model documents;
-    none yet: the model's prior). Returns the plan and the seconds its choice took."""
+    none yet: the model's prior; timelines with the idle gaps of `timings`, the executions so far as
+    (recipe, agent, t_start, t_end)). Returns the plan and the seconds its choice took."""
     from services.planner import design
     from services.planner.errors import PlanningError
     from services.planner.model import CellModel
@@ -75,7 +77,8 @@ def designed_plan(model_docs: list[dict[str, Any]], recipe: str, criterion: str 
     except PlanningError:  # no task with a nominal duration yet
         model = None
     units = {a: goal_units(a) for a in GOAL}
-    prior = design.design_prior({a: [t for u in us for t in u] for a, us in units.items()}, model)
+    prior = design.design_prior({a: [t for u in us for t in u] for a, us in units.items()}, model,
+                                design.idle_gaps(timings))
     candidates = design.order_candidates(prior, units)
     best, _ = design.choose(prior, candidates, criterion)
     seqs = design.plan_sequences(prior, candidates[best], units)
@@ -165,6 +168,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     curve: list[dict[str, Any]] = []
     choice: list[float] = []
     model_docs: list[dict[str, Any]] = []
+    timings: list[dict[str, Any]] = []
     stopped = "budget" if strategy == "designed" else "plans"
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
@@ -175,7 +179,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
         stored = 0
         for k, recipe in enumerate(recipes):
             if strategy == "designed":
-                plan, seconds = designed_plan(model_docs, recipe, criterion)
+                plan, seconds = designed_plan(model_docs, recipe, criterion, timings)
                 choice.append(seconds)
             else:
                 plan = random_plan(rng, recipe)
@@ -185,6 +189,12 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
             wait_for_end(bus, events, recipe, plan_timeout)
             stored = store.result_count() - stored_before  # a finished run's results are all stored
             status = f"results stored: {stored}"
+            if strategy == "designed":  # the run's task times, for the idle gaps (the dispatcher's status: by _id)
+                run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=30)
+                agent_of = {t["id"]: t["agent"] for t in plan["tasks"]}
+                timings += [{"recipe": recipe, "agent": agent_of[i], "t_start": ts["t_start"], "t_end": ts["t_end"]}
+                            for i, ts in (run.get("tasks") or {}).items()
+                            if i in agent_of and ts.get("t_start") is not None and ts.get("t_end") is not None]
             if follow:
                 bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300)
                 model_docs = store.find(st.CELL_MODEL, projection={"_id": 0, "cell": 0})  # one document per task
