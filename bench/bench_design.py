@@ -7,24 +7,27 @@ seed, the mean absolute error of the coefficients against the planted ones after
 how many designed plans reach it (target: <= 25, half the executions).
 
 sim: the pybullet cell (sim/, the ETFA goal: the robot 4 orange + 2 blue pick/place pairs, the human
-4 white + 2 blue), in process (as `python -m sim experiment-check` runs it): a reference fit of
-`--reference` random plans (default 400, seed 1000), then per seed 50 random plans and designed plans until
-their max std_err reaches the random plans' (budget 50). Prints the plans needed (target: median
-<= 25) and both fits' mean absolute error against the reference.
+4 white + 2 blue), in process (as `python -m sim experiment-check` runs it): per seed `--plans` random
+plans, then designed plans until their max std_err reaches the random plans' (budget: as many). Every
+plan's results stream to --results (JSON lines), so seeds and the reference can run in parallel.
+sim-reference: random plans (seed 1000) for the reference fit. sim-report: per seed the plans needed
+(target: median <= 25 for 50 random plans) and both fits' mean absolute error against the reference
+(the sim-reference plans plus the other seeds' random plans: independent of the seed measured).
 
 explore: mosaic-24 planned with the cell model of the authors' results, then the exploration option
 (planner/exploration.py) within +1, +3 and +5 %: predicted makespan increase and expected information
 (nats) of the production and the explored plan.
 
-generator and sim write the convergence curves (JSON) for the chart: `--json out.json`, `--chart docs/convergence.png`.
+Plan choice times: wall and CPU seconds (the wall time is the machine's load as much as ours).
 
-Run: PYTHONPATH=. .venv/bin/python bench/bench_design.py generator [--seeds 5]
-     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-reference --reference 400 --reference-file ref.json
-     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim --seeds 5 --json sim.json   (seeds may run in parallel:
-         --first-seed 2 --seeds 2 --json sim2.json)
-     PYTHONPATH=. .venv/bin/python bench/bench_design.py sim-report --inputs sim*.json --reference-file ref.json \
-         --chart docs/convergence.png
-     PYTHONPATH=. .venv/bin/python bench/bench_design.py explore --seeds 3   (exploration on mosaic-24)"""
+Run (PYTHONPATH=. .venv/bin/python bench/bench_design.py …):
+  generator [--seeds 5] [--first-seed 0] [--json gen.json] [--chart docs/convergence_generator.png]
+  generator --inputs gen*.json [--chart …]                                   (seeds run in parallel, summed up)
+  sim-reference --reference 400 --results ref.jsonl
+  sim [--plans 50] --first-seed S --seeds N --json simS.json --results simS.jsonl     (one per seed range)
+  sim-report --inputs sim*.json --reference-file ref.jsonl --pool sim*.jsonl --chart docs/convergence.png
+  explore [--seeds 3]
+"""
 from __future__ import annotations
 
 import argparse
@@ -95,15 +98,22 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
 
 
 def run_generator(args) -> dict:
-    out = []
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
+    def say(r: dict, seconds: float | None = None) -> None:
+        cpu = (f", {r['choose_cpu_seconds_max']:.2f} s CPU (median {r['choose_cpu_seconds_median']:.2f} s CPU)"
+               if "choose_cpu_seconds_max" in r else "")
+        print(f"seed {r['seed']}: MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} "
+              f"executions); designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} "
+              f"executions; MAE after {r['designed'][-1]['plans']} designed plans {r['designed'][-1]['mae']:.4f}); plan "
+              f"choice max {r['choose_seconds_max']:.2f} s wall{cpu}" + (f"; {seconds:.0f} s" if seconds else ""), flush=True)
+
+    out = [r for f in args.inputs for r in json.loads(Path(f).read_text())["seeds"]]  # runs of other processes
+    for r in out:
+        say(r)
+    for seed in range(args.first_seed, args.first_seed + args.seeds) if not out else ():
         t0 = time.perf_counter()
         r = generator_seed(seed, args.plans, args.budget, args.criterion)
         out.append(r)
-        print(f"seed {seed}: MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} executions); "
-              f"designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} executions); "
-              f"plan choice max {r['choose_seconds_max']:.2f} s wall, {r['choose_cpu_seconds_max']:.2f} s CPU (median "
-              f"{r['choose_cpu_seconds_median']:.2f} s CPU); {time.perf_counter() - t0:.0f} s", flush=True)
+        say(r, time.perf_counter() - t0)
     needed = [r["designed_plans_to_target"] or np.inf for r in out]
     share = [(r["designed_executions"] or np.inf) / r["random_executions"] for r in out]
     print(f"generator: designed plans to reach the MAE of {args.plans} random plans, per seed {needed}; "
@@ -291,7 +301,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report", "explore"))
     ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs")
+    ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs; generator: of "
+                    "generator runs, summed up instead of run")
     ap.add_argument("--chart", type=Path, default=None, help="generator, sim-report: write the convergence chart here")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--plans", type=int, default=50, help="random plans to compare with")

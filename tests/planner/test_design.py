@@ -136,3 +136,34 @@ def test_bad_criterion_and_bad_plans_are_refused():
         design.score(prior, cands, "E")
     with pytest.raises(ValueError, match="task indices"):
         simulate(cell, 1, 4, plans=np.full((1, 2, 4), 9))
+
+
+def test_exploration_stays_within_its_bound_and_valid(mosaic_goal, data_dir):
+    """Exploration on mosaic-24 with the cell model of the authors' results: the explored plan is a valid
+    plan of the goal (every task once, by an allowed agent, each place right after its pick), predicted at
+    most 3 % slower than the production plan, and expected to bring more information."""
+    from services.planner.evaluator import evaluate_plan
+    from services.planner.exploration import explore
+    from services.planner.solver import solve_goal
+    from services.runtime import extjson
+
+    model = CellModel.from_cell_model(fit(extjson.read_documents(data_dir / "task_results.json"), "robust").cell_model)
+    plan = solve_goal(mosaic_goal, model, "synergy", time_limit=2.0, samples=0)
+    explored = explore(mosaic_goal, model, plan, 0.03, candidates=200)
+    x = explored.planner["exploration"]
+    base = evaluate_plan(plan, model).makespan
+    assert x["production_makespan"] == pytest.approx(base, abs=1e-3)
+    assert evaluate_plan(explored, model).makespan <= base * 1.03 + 1e-6
+    assert x["explored"] and x["information"] > x["production_information"] > 0
+    schemas.validate("plan", explored.to_dict())
+    goal_tasks = {t.id: t for t in mosaic_goal.tasks}
+    assert sorted(t.id for t in explored.tasks) == sorted(goal_tasks)
+    seqs = explored.sequences()
+    for t in explored.tasks:
+        assert goal_tasks[t.id].options.get(t.agent) == t.name
+        pick = goal_tasks[t.id].directly_after
+        if pick:
+            mine = [s.id for s in seqs[t.agent]]
+            assert mine.index(t.id) == mine.index(pick) + 1, (t.id, pick)
+    with pytest.raises(ValueError, match="fraction"):
+        explore(mosaic_goal, model, plan, 3.0)
