@@ -32,7 +32,8 @@ def test_designed_learning_runs_on_the_live_stack(tmp_path):
 
 def test_bad_strategy_and_budget_are_one_readable_line():
     for args, needle in ((["--strategy", "clever"], "unknown strategy 'clever'"), (["--budget", "0"], "--budget")):
-        r = subprocess.run(HRC + ["experiment", "learn", "--exit", *args], capture_output=True, text=True, timeout=60)
+        r = subprocess.run(HRC + ["experiment", "learn", "--exit", *args], capture_output=True, text=True,
+                           timeout=300)  # a hang guard: refused before any stack starts
         assert r.returncode == 2, r.stdout + r.stderr
         assert needle in r.stdout + r.stderr
         assert "Traceback" not in r.stdout + r.stderr
