@@ -258,7 +258,8 @@ def sim_report(args) -> dict:
           f"of the random plans {needed}, median {np.median(needed):g} (target <= 25); MAE vs reference: random median "
           f"{np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
           f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}")
-    conv = {"reference": f"{min(ref_counts)}-{max(ref_counts)} independent random plans",
+    span = str(ref_counts[0]) if len(ref_counts) == 1 else f"{ref_counts[0]}-{ref_counts[-1]}"
+    conv = {"reference": f"{span} independent random plans",
             "reference_plans": max(ref_counts), "campaigns": {}}
     for s in seeds:
         for strategy in ("random", "designed"):
