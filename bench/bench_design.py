@@ -255,7 +255,8 @@ def sim_report(args) -> dict:
     needed = [s["designed_plans_to_target"] or np.inf for s in seeds]
     ref_counts = sorted({refs[s["seed"]][0] for s in seeds})
     print(f"sim ({len(seeds)} seeds; references of {ref_counts} random plans): designed plans to reach the max std_err "
-          f"of the random plans {needed}, median {np.median(needed):g} (target <= 25); MAE vs reference: random median "
+          f"of the random plans {needed}, median {np.median(needed):g} (target <= {seeds[0]['random'][-1]['plans'] // 2}: "
+          f"half the random plans); MAE vs reference: random median "
           f"{np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
           f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}")
     span = str(ref_counts[0]) if len(ref_counts) == 1 else f"{ref_counts[0]}-{ref_counts[-1]}"
