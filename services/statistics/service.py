@@ -57,6 +57,7 @@ class StatisticsService:
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)
+        self._convergence: tuple[tuple, dict[str, Any]] | None = None  # (results counted, reference), curves
 
     @property
     def incremental(self) -> bool:
@@ -258,7 +259,18 @@ class StatisticsService:
 
         kind, fmt = req["kind"], req.get("format", "png")
         try:
-            if kind in ("durations", "timeline"):
+            if kind == "convergence":
+                from .convergence import convergence
+
+                with self._lock:
+                    key = (len(self._seen), req.get("reference"))
+                if self._convergence is None or self._convergence[0] != key:  # a dozen refits per campaign
+                    results = self._results()
+                    if not results:
+                        raise RequestError("not_found", "no task results in this cell yet")
+                    self._convergence = (key, convergence(results, req.get("reference")))
+                data = charts.convergence_chart(self._convergence[1], fmt)
+            elif kind in ("durations", "timeline"):
                 results = self._results()
                 if not results:
                     raise RequestError("not_found", "no task results in this cell yet")
