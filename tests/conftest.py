@@ -1,5 +1,5 @@
 """Session fixtures live in harness.py (importable by tests as `harness`)."""
-from harness import browser, bus_env, cfg, docstore, logdir, page, router, stack_env, start  # noqa: F401  (pytest fixtures)
+from harness import api, browser, bus_env, cfg, docstore, logdir, page, router, stack_env, start  # noqa: F401  (pytest fixtures)
 
 
 import pytest  # noqa: E402

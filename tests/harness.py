@@ -159,6 +159,22 @@ def start(logdir, request):
         p.stop()
 
 
+@pytest.fixture
+def api(start, stack_env):
+    """The REST API as a real process on this test's cell, with a write token and a small body
+    limit; an httpx client that sends the token (its `env` is the API's environment)."""
+    import httpx
+
+    port = free_port()
+    env = {**stack_env, "HRC_API_PORT": str(port), "HRC_API_TOKEN": "s3cret", "HRC_API_MAX_BODY": "200000"}
+    proc = start([sys.executable, "-m", "services.api"], env, "api")
+    wait_port(port, proc.p)
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10,
+                      headers={"Authorization": "Bearer s3cret"}) as client:
+        client.env = env
+        yield client
+
+
 def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05, what: str = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

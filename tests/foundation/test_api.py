@@ -9,19 +9,7 @@ import httpx
 import pytest
 
 from services.runtime import extjson
-from harness import SAFETY_AREAS, free_port, wait_port, wait_until
-
-
-@pytest.fixture
-def api(start, stack_env):
-    port = free_port()
-    env = {**stack_env, "HRC_API_PORT": str(port), "HRC_API_TOKEN": "s3cret", "HRC_API_MAX_BODY": "200000"}
-    proc = start([sys.executable, "-m", "services.api"], env, "api")
-    wait_port(port, proc.p)
-    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10,
-                      headers={"Authorization": "Bearer s3cret"}) as client:
-        client.env = env
-        yield client
+from harness import SAFETY_AREAS, wait_port, wait_until
 
 
 def import_reference(env):

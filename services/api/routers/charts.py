@@ -1,0 +1,37 @@
+"""Pictures rendered by other services: the statistics' charts and the simulated cell."""
+from __future__ import annotations
+
+import base64
+from typing import Annotated, Literal, Optional
+
+from fastapi import Query
+from fastapi.responses import Response
+
+from ..dependencies import Forward, NameFilter, Router
+
+router = Router()
+
+
+def _picture(reply: dict) -> Response:
+    return Response(base64.b64decode(reply["data"]), media_type=reply["content_type"])
+
+
+@router.get("/charts/{kind}.{fmt}", tags=["statistics"],
+            responses={200: {"content": {"image/png": {}, "image/svg+xml": {}}}}, response_class=Response)
+def chart(kind: Literal["durations", "synergy-heatmap", "synergy-bars", "timeline"], fmt: Literal["png", "svg"],
+          services: Forward, agent: NameFilter = None, concurrent_agent: NameFilter = None,
+          recipe: Annotated[Optional[str], Query(min_length=1, max_length=256)] = None) -> Response:
+    """Duration box plots (Fig. 4), synergy heatmap of `agent` (Fig. 5), synergy bars (Fig. 6),
+    or the timeline of one plan run (`recipe`)."""
+    req = {"kind": kind.replace("-", "_"), "format": fmt}
+    req.update({k: v for k, v in {"agent": agent, "concurrent_agent": concurrent_agent, "recipe": recipe}.items()
+                if v is not None})
+    return _picture(services.ask("statistics/chart", "statistics_chart_request", req, 60.0, "statistics"))
+
+
+@router.get("/cell.png", tags=["cell"], responses={200: {"content": {"image/png": {}}}}, response_class=Response)
+def cell_picture(services: Forward, width: Annotated[int, Query(ge=64, le=1920)] = 960,
+                 height: Annotated[int, Query(ge=64, le=1080)] = 600) -> Response:
+    """The simulated cell as it is now (robot, human, cubes, safety zone)."""
+    return _picture(services.ask("executor/render", "cell_render_request", {"width": width, "height": height},
+                                 30.0, "executor"))
