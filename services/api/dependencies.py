@@ -91,6 +91,8 @@ class Services:
         try:
             return self.bus.request(f"hrc/{self.cell}/{key}", request, timeout=timeout)
         except busmod.NoReply:
+            if not self.bus.alive_services(1.0, cell=self.cell):  # the API's own cell always has the API
+                raise HTTPException(404, f"no cell {self.cell!r} on the bus: none of its services runs") from None
             raise HTTPException(503, f"the {who} service did not answer; is it running?") from None
         except busmod.RemoteError as exc:
             raise HTTPException(_REMOTE_STATUS.get(exc.code, 502), f"{who}: {exc.reason}") from None

@@ -60,7 +60,8 @@ class Closed(BaseModel):
 
 
 class Stored(BaseModel):
-    model_config = ConfigDict(extra="allow", populate_by_name=True)
+    """A response body: a stored document (fields an older store may hold pass through)."""
+    model_config = ConfigDict(extra="allow")
 
 
 class Error(BaseModel):
@@ -87,7 +88,7 @@ class TaskProperties(Stored, TaskPropertiesBody):
 
 
 # -- task results ------------------------------------------------------------------------------
-class TaskResultBody(Closed):
+class _TaskResultFields(BaseModel):
     id: Optional[Oid] = Field(None, alias="_id")
     cell: Optional[CellName] = Field(None, description="ignored: the `cell` query parameter decides")
     idempotency_key: Optional[str] = Field(None, min_length=1, max_length=512)
@@ -109,26 +110,21 @@ class TaskResultBody(Closed):
     date: Optional[Union[str, dict[str, Any]]] = Field(None, description="ISO-8601, or extended JSON {$date}")
     reason: Optional[str] = Field(None, max_length=2000)
 
+
+class TaskResultBody(Closed, _TaskResultFields):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "name": "pick_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "r1",
+        "t_start": 1700000000.0, "t_end": 1700000005.5, "idempotency_key": "r1/t1/0"}]})
+
     @model_validator(mode="after")
     def _ends_after_start(self) -> "TaskResultBody":
         if self.t_end < self.t_start:
             raise ValueError("t_end is before t_start")
         return self
 
-    model_config = ConfigDict(json_schema_extra={"examples": [{
-        "name": "pick_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "r1",
-        "t_start": 1700000000.0, "t_end": 1700000005.5, "idempotency_key": "r1/t1/0"}]})
 
-
-class TaskResult(Stored, TaskResultBody):
-    model_config = ConfigDict(extra="allow", strict=False)
-    t_start: Optional[float] = None  # results of older stores may lack them
-    t_end: Optional[float] = None
-    recipe: Optional[str] = None
-
-    @model_validator(mode="after")
-    def _ends_after_start(self) -> "TaskResult":
-        return self
+class TaskResult(Stored, _TaskResultFields):
+    pass
 
 
 class ResultsPage(BaseModel):

@@ -218,9 +218,11 @@ class Bus:
     def declare_alive(self) -> None:
         self._entities.append(self._session.liveliness().declare_token(self.key("alive", self.service)))
 
-    def alive_services(self, timeout: float = 1.0) -> set[str]:
+    def alive_services(self, timeout: float = 1.0, cell: str | None = None) -> set[str]:
+        """The services of this bus's cell (or of `cell`) that are up."""
+        key = self.key("alive", "*") if cell is None else f"hrc/{cell}/alive/*"
         found = set()
-        for reply in self._session.liveliness().get(self.key("alive", "*"), timeout=timeout):
+        for reply in self._session.liveliness().get(key, timeout=timeout):
             if reply.ok is not None:
                 found.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
         return found
