@@ -11,6 +11,7 @@ from playwright.sync_api import expect
 from harness import REPO
 
 LOCAL = {"127.0.0.1", "localhost"}
+RENDERED = 30_000  # ms: parsing and drawing 21 operations takes seconds on a loaded machine
 
 
 def offline(page) -> list[str]:
@@ -36,7 +37,7 @@ def test_swagger_ui_renders_every_operation_offline(api, page, logdir):
     refused = offline(page)
     page.goto(f"{api.base_url}/docs")
     ops = operations(api)
-    expect(page.locator(".opblock")).to_have_count(len(ops))
+    expect(page.locator(".opblock")).to_have_count(len(ops), timeout=RENDERED)
     for method, path in ops:
         expect(page.locator(f".opblock-summary-{method.lower()} [data-path='{path}']")).to_be_visible()
     shot = logdir / "api-docs-offline.png"
@@ -53,6 +54,6 @@ def test_redoc_renders_every_operation_offline(api, page):
     refused = offline(page)
     page.goto(f"{api.base_url}/redoc")
     ops = operations(api)
-    expect(page.locator("[data-section-id*='/operation/']")).to_have_count(len(ops))
+    expect(page.locator("[data-section-id*='/operation/']")).to_have_count(len(ops), timeout=RENDERED)
     expect(page.locator("h2", has_text="Create Property")).to_be_visible()
     assert refused == [], f"the page asked for {refused}"
