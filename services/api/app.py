@@ -33,7 +33,8 @@ ERRORS = {400: "bad request", 401: "write token missing or wrong", 404: "not fou
 
 def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     store = st.Store(cfg)
-    state = ApiState(cfg, store, SynergyCache(store, cfg.api_cache_ttl))
+    state = ApiState(cfg, store, SynergyCache(store, cfg.api_cache_ttl),
+                     SynergyCache(store, cfg.api_cache_ttl, st.CELL_MODEL, ("agent", "name")))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -44,8 +45,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
             log.warning("store not reachable at start; serving anyway", extra={"url": cfg.mongo_where})
         state.bus = busmod.Bus(cfg, "api", wait=30.0) if with_bus else None
         if state.bus:
-            state.bus.subscribe("hrc/*/statistics/updated", "statistics_updated",
-                                lambda key, msg: state.synergies.invalidate(key.split("/")[1]))
+            state.bus.subscribe("hrc/*/statistics/updated", "statistics_updated", state.statistics_updated)
             state.bus.declare_alive()
         log.info("ready", extra={"port": cfg.api_port, "cell": cfg.cell})
         try:

@@ -23,7 +23,14 @@ class ApiState:
     cfg: ApiConfig
     store: st.Store
     synergies: SynergyCache
+    cell_model: SynergyCache
     bus: Optional[busmod.Bus] = None
+
+    def statistics_updated(self, key: str, msg: dict[str, Any]) -> None:
+        """hrc/<cell>/statistics/updated: that cell's synergies and cell model are read again."""
+        cell = key.split("/")[1]
+        self.synergies.invalidate(cell)
+        self.cell_model.invalidate(cell)
 
 
 def api_state(request: Request) -> ApiState:

@@ -180,10 +180,41 @@ class SynergyMatrix(BaseModel):
                                            "null: never seen together")
     std_err: Grid
     counter: list[list[Optional[int]]]
+    method: Literal["paper", "robust"] = Field(..., description="paper: task_synergies; robust: the cell model")
+
+
+class CellModelSynergy(Stored):
+    concurrent_agent: str
+    concurrent_skill: str
+    synergy: float = Field(..., description="the task's duration over its nominal while only this task of the "
+                                            "other agent runs alongside")
+    std_err: Optional[float] = None
+    counter: int
+
+
+class CellModelTask(Stored):
+    """One (agent, task) of the cell model (schema cell_model)."""
+    agent: str
+    name: str
+    method: str
+    counter: int
+    successes: int
+    nominal: Optional[float] = Field(..., description="duration when working alone, s")
+    nominal_sd: Optional[float] = None
+    spread: Optional[float] = Field(None, description="std of one execution, s")
+    synergies: list[CellModelSynergy]
+
+
+class CellModel(BaseModel):
+    cell: str
+    method: Optional[str]
+    results: int = Field(..., description="results the model was fitted to")
+    updated: float = Field(..., description="epoch s of the latest fit")
+    tasks: list[CellModelTask]
 
 
 class RecomputeRequest(Closed):
-    method: Literal["paper", "bayes", "rate"] = "paper"
+    method: Literal["paper", "bayes", "rate", "robust"] = "paper"
     outliers: bool = False
 
 
@@ -269,6 +300,9 @@ class SolveRequest(Closed):
     recipe: Optional[Recipe] = None
     seed: Optional[int] = Field(None, ge=0, le=2147483647)
     replan: bool = Field(True, description="false: the planner service does not re-plan runs of this plan")
+    model: Literal["cell_model", "paper"] = Field(
+        "cell_model", description="cell_model: the statistics' cell model (the plan gets a predicted mean and 90 % "
+                                  "interval); paper: task_durations and task_synergies as the authors compute them")
 
     model_config = ConfigDict(json_schema_extra={"examples": [{"goal": {"tasks": [
         {"id": "pick_blue_box_1", "name": "pick_blue_box"},

@@ -1,4 +1,4 @@
-"""A cell's synergy documents held in memory (the synergy matrix is read far more often than it changes)."""
+"""A cell's synergy (or cell model) documents held in memory: read far more often than they change."""
 from __future__ import annotations
 
 import threading
@@ -9,13 +9,14 @@ from services.runtime import store as st
 
 
 class SynergyCache:
-    """A cell's synergy documents, read once and kept until the statistics service announces a
+    """A cell's documents of `collection` (task_synergies, cell_model), read once and kept until the statistics service announces a
     change: the matrix is read far more often than it changes, and a document-store query per
     request does not scale. After `ttl` (an announcement may be lost) the copy is refreshed in
     the background while requests keep getting the previous one, so no request waits for it."""
 
-    def __init__(self, store: st.Store, ttl: float):
-        self.store, self.ttl = store, ttl
+    def __init__(self, store: st.Store, ttl: float, collection: str = st.TASK_SYNERGIES,
+                 sort: tuple[str, ...] = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")):
+        self.store, self.ttl, self.collection, self.sort = store, ttl, collection, [(k, 1) for k in sort]
         self._docs: dict[str, tuple[float, list[dict[str, Any]]]] = {}
         self._refreshing: set[str] = set()
         self._lock = threading.Lock()
@@ -23,8 +24,7 @@ class SynergyCache:
 
     def _load(self, cell: str) -> list[dict[str, Any]]:
         t = time.monotonic()
-        docs = self.store.find(st.TASK_SYNERGIES, cell=cell,
-                               sort=[("agent", 1), ("agent_skill", 1), ("concurrent_agent", 1), ("concurrent_skill", 1)])
+        docs = self.store.find(self.collection, cell=cell, sort=self.sort)
         with self._lock:
             self._docs[cell] = (t, docs)
             self._refreshing.discard(cell)

@@ -19,7 +19,7 @@ import random
 import time
 from dataclasses import dataclass, field
 
-from .evaluator import Deadlock, coupling_matrix, simulate
+from .evaluator import Deadlock, model_coupling, simulate
 from .model import CellModel
 from .problem import ProblemTask, descendants, followers, interchangeable_groups
 
@@ -57,7 +57,7 @@ class SequenceSearch:
         nodes: dict[tuple[str, str], int] = {}
         self.node_of = [{a: nodes.setdefault((a, n), len(nodes)) for a, n in t.options.items()} for t in tasks]
         keys = list(nodes)
-        self.coupling = coupling_matrix([a for a, _ in keys], [n for _, n in keys], model).tolist()
+        self.coupling, self.node_split = model_coupling(keys, model)
         self.goal_preds = [[self.index[p] for p in t.precedence] for t in tasks]
         kind: dict[str, int] = {}
         for g, members in enumerate(interchangeable_groups(tasks)):
@@ -67,6 +67,8 @@ class SequenceSearch:
         self.kind = {h: kind.get(h, -1 - i) for i, h in enumerate(self.heads)}
         self.movable = [h for h in self.heads if len(tasks[self.index[h]].options) > 1]
         self.evaluations = 0
+        self.elite: dict[tuple, tuple[float, Candidate]] = {}  # the best distinct candidates seen (run)
+        self.elite_size = 0
 
     def candidate_from(self, assignment: dict[str, str], starts: dict[str, float]) -> Candidate:
         seqs: dict[str, list[str]] = {a: [] for a in self.agents}
@@ -117,7 +119,8 @@ class SequenceSearch:
         work = [tasks[k].seconds[assign[k]] for k in range(self.n)]
         node = [self.node_of[k][assign[k]] for k in range(self.n)]
         try:
-            start, end = simulate(sequences, preds, work, self.coupling, node)
+            split = None if self.node_split is None else [self.node_split[u] for u in node]
+            start, end = simulate(sequences, preds, work, self.coupling, node, split=split)
         except Deadlock:
             return None
         ids = [t.id for t in tasks]
@@ -214,11 +217,30 @@ class SequenceSearch:
                 continue
             evaluations += 1
             c = self.cost(cand)
+            if self.elite_size and math.isfinite(c):
+                self._remember(cand, c)
             if c <= current_cost or (math.isfinite(c) and self.rng.random() < math.exp((current_cost - c) / temp)):
                 current, current_cost = cand, c
                 if c < best_cost - 1e-9:
                     best, best_cost, gained = cand, c, True
         return self.prune_waits(best, best_cost)
+
+    def _remember(self, cand: Candidate, cost: float) -> None:
+        """Keep the elite_size cheapest distinct candidates (alternatives for a choice under uncertainty)."""
+        key = (tuple((a, tuple(s)) for a, s in sorted(cand.sequences.items())),
+               tuple((k, tuple(sorted(w))) for k, w in sorted(cand.waits.items())))
+        if key in self.elite:
+            return
+        if len(self.elite) >= self.elite_size:
+            worst = max(self.elite, key=lambda k: self.elite[k][0])
+            if cost >= self.elite[worst][0]:
+                return
+            del self.elite[worst]
+        self.elite[key] = (cost, cand.copy())
+
+    def alternatives(self) -> list[tuple[Candidate, float]]:
+        """The remembered candidates, cheapest first."""
+        return sorted(((c, cost) for cost, c in self.elite.values()), key=lambda x: x[1])
 
     def prune_waits(self, cand: Candidate, cost: float) -> tuple[Candidate, float]:
         """Drop waits that do not help (fewer constraints for the dispatcher, same or better makespan)."""

@@ -9,6 +9,11 @@ The service holds the fields it fits of every result of its cell in memory, so n
 per result, per chart or per check reads the results collection. Reading them all (a scan of the
 collection on the embedded store, streamed) happens at start, on an explicit recompute, and when
 the cell's result counter shows results it never heard of (an announcement lost).
+
+The cell model (method robust, collection `cell_model`, what the planner plans with) is refitted
+from those results, warm-started from the last fit, after a change but at most once per
+HRC_STATISTICS_CELL_MODEL_INTERVAL while results stream in (a refit costs far more CPU than the
+incremental update, and shares the machine with the cell); only the documents that changed are written.
 """
 from __future__ import annotations
 
@@ -22,8 +27,12 @@ from typing import Any
 from services.runtime import clock
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
+from services.runtime.synergy_matrix import cell_model_synergies
 
-from . import IncrementalFit, InvalidResultError, fit
+from . import IncrementalFit, InvalidResultError, ResultTable, fit
+from .cell_model import METHOD as ROBUST, cell_model_documents, fit_tasks
+from .durations import duration_arrays
+from .synergy import pair_counters, table_pairs
 
 log = logging.getLogger("statistics")
 
@@ -39,8 +48,12 @@ class StatisticsService:
         self._lock = threading.RLock()
         self._inc = IncrementalFit()
         self._seen: dict[str, dict[str, Any]] = {}  # idempotency key -> the result's FIT_FIELDS
+        self._model_fits: dict = {}  # (agent, task) -> the last cell-model fit (warm start)
+        self._model_fitted_at = -float("inf")  # monotonic time of the last cell-model refit
+        self._model_results = 0                # results it saw
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
         self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
+        self._write_lock = threading.Lock()  # the writer loop and a recompute request both write
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="writer", daemon=True)
@@ -122,7 +135,37 @@ class StatisticsService:
         self._dirty.set()
 
     # -- writing the collections ----------------------------------------------------------
-    def _compute(self) -> tuple[list[dict], list[dict], int]:
+    def _cell_model(self, force: bool = False) -> list[dict[str, Any]] | None:
+        """The cell model of every result counted so far (warm-started from the last fit); None when it
+        is off, there are no results, or the last refit was too recent (a later write is then scheduled)."""
+        with self._lock:
+            results = list(self._seen.values())
+        n = len(results)
+        if not n or not (self.cfg.statistics_cell_model or self.method == ROBUST):
+            return None
+        wait = self._model_fitted_at + self.cfg.statistics_cell_model_interval - time.monotonic()
+        if not force and wait > 0:
+            if n != self._model_results:
+                timer = threading.Timer(wait, self._dirty.set)
+                timer.daemon = True
+                timer.start()
+            return None
+        self._model_fitted_at, self._model_results = time.monotonic(), n
+        table = ResultTable.from_arrays(*([r[k] for r in results] for k in ("agent", "name", "recipe", "t_start", "t_end")),
+                                        [bool(r["outcome"]) for r in results])
+        pairs = table_pairs(table)
+        outliers = self.outliers and self.method == ROBUST
+        fits = fit_tasks(table, pairs, outliers=outliers, warm=self._model_fits)
+        self._model_fits = {table.task_key(c): f for c, f in fits.items()}
+        docs = cell_model_documents(table, pairs, pair_counters(table, pairs), duration_arrays(table),
+                                    outliers=outliers, fits=fits)
+        now = clock.now()
+        return [{**d, "results": n, "updated": now} for d in docs]
+
+    def _compute(self, model: list[dict[str, Any]] | None) -> tuple[list[dict], list[dict], int]:
+        if self.method == ROBUST and model is not None:
+            with self._lock:
+                return self._inc.durations(), cell_model_synergies(model), len(self._seen)
         if self.incremental:
             with self._lock:
                 return self._inc.durations(), self._inc.synergies(self.method), len(self._seen)
@@ -130,19 +173,30 @@ class StatisticsService:
         res = fit(docs, self.method, outliers=self.outliers, skip_invalid=True)
         return res.task_durations, res.task_synergies, len(docs)
 
-    def _write(self) -> dict[str, Any]:
+    def _write(self, force: bool = False) -> dict[str, Any]:
+        with self._write_lock:
+            return self._write_locked(force)
+
+    def _write_locked(self, force: bool = False) -> dict[str, Any]:
         t0 = time.perf_counter()
-        durations, synergies, n = self._compute()
+        model = self._cell_model(force or self.method == ROBUST)  # robust task_synergies are the cell model's
+        durations, synergies, n = self._compute(model)
+        written = [(st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)]
+        if model is not None:
+            written.append((st.CELL_MODEL, model))
         try:
-            for coll, docs in ((st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)):
+            for coll, docs in written:
                 self._written[coll] = self.store.replace_all(coll, docs, previous=self._written.get(coll))
         except st.StoreUnavailable:
             self._written.clear()  # unknown what reached the store: compare with it in full next time
             raise
         self.bus.publish(self.bus.key("statistics", "updated"), {"method": self.method, "results": n, "t": clock.now()},
                          "statistics_updated")
-        return {"method": self.method, "outliers": self.outliers, "results": n, "durations": len(durations),
-                "synergies": len(synergies), "elapsed": round(time.perf_counter() - t0, 4)}
+        reply = {"method": self.method, "outliers": self.outliers, "results": n, "durations": len(durations),
+                 "synergies": len(synergies), "elapsed": round(time.perf_counter() - t0, 4)}
+        if model is not None:
+            reply["cell_model"] = len(model)
+        return reply
 
     def _write_loop(self) -> None:
         last_full = last_check = time.monotonic()
@@ -191,14 +245,12 @@ class StatisticsService:
     # -- queries -----------------------------------------------------------------------------
     def recompute(self, req: dict[str, Any]) -> dict[str, Any]:
         method, outliers = req.get("method", "paper"), req.get("outliers", False)
-        if method == "rate" and outliers:
-            raise RequestError("invalid", "outlier removal is defined for paper and bayes, not rate")
         try:
             self.rebuild()
             with self._lock:
                 self.method, self.outliers = method, outliers
             self._written.clear()  # a recompute on request compares with the store in full
-            return self._write()
+            return self._write(force=True)
         except st.StoreUnavailable:
             raise RequestError("unavailable", "document store unreachable") from None
 
