@@ -1,4 +1,4 @@
-"""What the routes depend on: the store, the synergy cache, the cell a request is about, the
+"""What the routes depend on: the store, the caches, the cell a request is about, the
 write token, and the bus to the services a request is forwarded to (FastAPI dependencies)."""
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from services.runtime import schemas
 from services.runtime import store as st
 
 from .config import ApiConfig
+from .models import COMMON
 from .synergy_cache import SynergyCache
 
 
@@ -42,7 +43,7 @@ def _store(state: Annotated[ApiState, Depends(api_state)]) -> st.Store:
 
 
 def _cell(state: Annotated[ApiState, Depends(api_state)],
-          cell: Annotated[Optional[str], Query(pattern=r"^[A-Za-z0-9_-]{1,64}$",
+          cell: Annotated[Optional[str], Query(pattern=COMMON["cell"]["pattern"],
                                                description="cell id (default: the service's HRC_CELL)")] = None) -> str:
     return cell or state.cfg.cell
 

@@ -15,14 +15,14 @@ from pydantic import BaseModel, ConfigDict, Field, WrapValidator, model_validato
 
 from services.runtime import schemas
 
-_COMMON = json.loads((schemas.SCHEMAS_DIR / "common.schema.json").read_text(encoding="utf-8"))["$defs"]
+COMMON = json.loads((schemas.SCHEMAS_DIR / "common.schema.json").read_text(encoding="utf-8"))["$defs"]
 _CONSTRAINTS = {"minLength": "min_length", "maxLength": "max_length", "pattern": "pattern", "minimum": "ge",
                 "maximum": "le", "exclusiveMinimum": "gt", "description": "description"}
 
 
 def _common(name: str) -> Any:
     """A Field with the constraints of the contract's common type `name`."""
-    return Field(**{ours: _COMMON[name][theirs] for theirs, ours in _CONSTRAINTS.items() if theirs in _COMMON[name]})
+    return Field(**{ours: COMMON[name][theirs] for theirs, ours in _CONSTRAINTS.items() if theirs in COMMON[name]})
 
 
 def _number_as_sent(value: Any, handler: Any) -> Any:
