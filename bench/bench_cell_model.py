@@ -18,6 +18,8 @@ import time
 
 from benchlib import bench_stack, wait_alive
 
+from services.clients import StatisticsClient
+from services.runtime import contract
 from services.runtime.bus import Bus
 from services.runtime.store import CELL_MODEL, Store
 from services.statistics import fit, load_results, random_cell, simulate
@@ -58,7 +60,7 @@ def online(stored: int, trials: int) -> None:
                 store.insert_results(docs[k:min(k + 1000, stored)])
             stored_s = time.perf_counter() - t
             t = time.perf_counter()
-            reply = bus.request(bus.key("statistics", "recompute"), {}, timeout=300)
+            reply = StatisticsClient(bus).recompute()
             print(f"statistics service on {reply['results']:,} stored results ({stored_s:.1f} s to store them): "
                   f"rebuilt and wrote the cell model in {time.perf_counter() - t:.2f} s")
             latencies = []
@@ -69,7 +71,7 @@ def online(stored: int, trials: int) -> None:
                 t0 = time.perf_counter()
                 inserted, _ = store.insert_results([doc])
                 assert inserted
-                results_bus.publish(bus.key("results", "stored"), {"result": {**doc, "cell": cfg.cell}}, "result_stored")
+                results_bus.publish(contract.RESULTS_STORED, {"result": {**doc, "cell": cfg.cell}})
                 while True:
                     one = store.get(CELL_MODEL, doc["agent"], doc["name"], projection={"results": 1})
                     if one and one.get("results") == want:

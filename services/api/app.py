@@ -12,6 +12,7 @@ from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
 from services.runtime import bus as busmod
+from services.runtime import contract
 from services.runtime import store as st
 
 from .config import ApiConfig
@@ -45,7 +46,7 @@ def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
             log.warning("store not reachable at start; serving anyway", extra={"url": cfg.mongo_where})
         state.bus = busmod.Bus(cfg, "api", wait=30.0) if with_bus else None
         if state.bus:
-            state.bus.subscribe("hrc/*/statistics/updated", "statistics_updated", state.statistics_updated)
+            state.bus.subscribe(contract.STATISTICS_UPDATED, state.statistics_updated, cell="*")
             state.bus.declare_alive()
         log.info("ready", extra={"port": cfg.api_port, "cell": cfg.cell})
         try:

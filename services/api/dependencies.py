@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import hmac
 from dataclasses import dataclass
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any, Callable, Optional
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from services.clients import CellClient, DispatcherClient, PlannerClient, StatisticsClient
 from services.runtime import bus as busmod
 from services.runtime import schemas
 from services.runtime import store as st
@@ -79,31 +80,33 @@ class Router(APIRouter):
 
 # A dispatcher, planner or statistics error reply as the matching HTTP status.
 _REMOTE_STATUS = {"invalid": 422, "not_found": 404, "conflict": 409, "unavailable": 503}
+_CLIENTS = {"dispatcher": DispatcherClient, "planner": PlannerClient, "statistics": StatisticsClient,
+            "executor": CellClient}
 
 
 class Services:
-    """The other services of the request's cell, over the bus: each query is checked against
-    its schema before it is sent, and an error reply becomes the matching HTTP status."""
+    """The other services of the request's cell, through their clients (services/clients): an
+    invalid request becomes a 422 and an error reply the matching HTTP status."""
 
     def __init__(self, bus: Optional[busmod.Bus], cell: str):
         self.bus, self.cell = bus, cell
 
-    def ask(self, key: str, schema: str, request: dict[str, Any], timeout: float, who: str) -> dict[str, Any]:
-        """`key` is relative to hrc/<cell>/."""
-        try:
-            schemas.validate(schema, request)
-        except schemas.SchemaError as exc:
-            raise HTTPException(422, f"body: {exc.reason}") from None
+    def ask(self, who: str, call: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
+        """call(the client of service `who` for this cell)."""
         if self.bus is None:
             raise HTTPException(503, "no bus in this API instance")
         try:
-            return self.bus.request(f"hrc/{self.cell}/{key}", request, timeout=timeout)
+            return call(_CLIENTS[who](self.bus, cell=self.cell))
+        except schemas.SchemaError as exc:
+            raise HTTPException(422, f"body: {exc.reason}") from None
         except busmod.NoReply:
             if not self.bus.alive_services(1.0, cell=self.cell):  # the API's own cell always has the API
                 raise HTTPException(404, f"no cell {self.cell!r} on the bus: none of its services runs") from None
             raise HTTPException(503, f"the {who} service did not answer; is it running?") from None
         except busmod.RemoteError as exc:
             raise HTTPException(_REMOTE_STATUS.get(exc.code, 502), f"{who}: {exc.reason}") from None
+        except busmod.BusError as exc:
+            raise HTTPException(502, f"{who}: {exc}") from None
 
 
 def _services(state: State, cell: Cell) -> Services:

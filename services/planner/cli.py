@@ -28,6 +28,7 @@ from .evaluator import evaluate_plan
 from .goal import Goal, load_goal, load_task_properties
 from .model import CellModel
 from .plan import load_plan
+from .storage import DEFAULT_MODEL
 from .prediction import predict
 from .solver import MODES, solve_goal
 
@@ -78,8 +79,8 @@ def solve(
     cell_model: Optional[Path] = typer.Option(None, "--cell-model",
                                               help="cell model export or `hrc stats fit --method robust` output "
                                                    "(instead of --durations/--synergies)"),
-    model_source: str = typer.Option("cell_model", "--model",
-                                     help="from the store: cell_model (default) or paper (task_durations and "
+    model_source: str = typer.Option(DEFAULT_MODEL, "--model",
+                                     help="from the store: cell_model or paper (task_durations and "
                                           "task_synergies, planned with the rate law: an approximation)"),
     properties: Optional[Path] = typer.Option(None, "--properties", help="task properties export (default: the store)"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the plan JSON here (default: stdout)"),
@@ -203,7 +204,7 @@ def _store_properties(store):
         _unreachable(store, exc)
 
 
-def _store_model(store, source: str = "cell_model") -> CellModel:
+def _store_model(store, source: str = DEFAULT_MODEL) -> CellModel:
     from services.runtime.store import StoreUnavailable
 
     from .storage import load_model
@@ -239,7 +240,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     from services.runtime.bus import Bus, BusError, RemoteError
     from services.runtime.plan_runs import executed_makespan
 
-    from .remote import follow_run, subscribe_events
+    from services.clients import DispatcherClient
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -251,9 +252,9 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
 
     try:
         with Bus(cfg, OPERATOR) as bus:
-            events = subscribe_events(bus)
+            dispatcher = DispatcherClient(bus, watch=True)
             try:
-                reply = bus.request(bus.key("dispatcher", "plan"), doc, timeout=30)
+                reply = dispatcher.submit(doc)
             except RemoteError as exc:
                 _fail(f"the dispatcher refused the plan: {exc.reason}")
             except BusError as exc:
@@ -262,11 +263,11 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(f"the dispatcher did not accept plan run {recipe}: {reply}")
             typer.echo(f"dispatched as plan run {recipe}", err=True)
             try:
-                end = follow_run(bus, events, recipe, run_timeout, on_event)
+                end = dispatcher.follow(recipe, run_timeout, on_event)
             except TimeoutError as exc:
                 _fail(str(exc))
             try:
-                run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
+                run = dispatcher.status(recipe)
             except BusError as exc:
                 _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
     except zenoh.ZError as exc:

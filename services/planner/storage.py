@@ -21,10 +21,16 @@ def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskP
 
 
 MODEL_SOURCES = ("cell_model", "paper")
+# What plans are made with unless a request says: the paper's values still. With the cell model
+# the synergy plan predicted 15 % short and executed 0.864 of the baseline in the simulated
+# cell, against 0.790 with the paper's (hrc experiment compare --runs 30): its robust likelihood
+# takes the protective stops a plan's own timing causes for outliers, and the prediction drops
+# them. It becomes the default once it predicts the cell (issue 13).
+DEFAULT_MODEL = "paper"
 
 
-def load_model(store: st.Store, cell: str | None = None, source: str = "cell_model") -> CellModel:
-    """The cell's learned model: the statistics' cell model (default), or the paper's durations and
+def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_MODEL) -> CellModel:
+    """The cell's learned model: the statistics' cell model, or the paper's durations and
     synergies (`source="paper"`, and the fallback while no cell model is stored, with a warning);
     PlanningError when it has no durations yet."""
     if source not in MODEL_SOURCES:

@@ -18,7 +18,8 @@ def test_compare_learns_plans_runs_and_reports(tmp_path):
            "HRC_HMI_PORT": str(free_port()), "HRC_CELL": "cmp"}
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "services.hrc.main", "experiment", "compare", "--runs", "1",
-                        "--learn-plans", "2", "--time-limit", "1", "--out", str(out), "--no-docs"],
+                        "--learn-plans", "2", "--time-limit", "1", "--out", str(out), "--no-docs",
+                        "--model", "cell_model"],
                        env=env, capture_output=True, text=True, timeout=400, cwd=REPO)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     text = " ".join(r.stdout.split())

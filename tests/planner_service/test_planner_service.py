@@ -8,7 +8,8 @@ import re
 import pytest
 
 from planner_service.planner_service_lib import HUMAN, MODEL, ROBOT, authors_synergies, cube_goal, goal_yaml, hrc
-from services.runtime import schemas
+from services.clients import DispatcherClient
+from services.runtime import contract, schemas
 from services.runtime import store as st
 from services.runtime.bus import RemoteError
 
@@ -54,8 +55,9 @@ def test_solve_query_reads_the_model_from_the_store(stack):
 
 
 def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
-    """With a cell model in the store the planner uses it by default: nominal durations, rate synergies and
-    a predicted mean and 90 % interval for one run; model=paper still plans from the authors' collections."""
+    """With model=cell_model the planner plans with the stored cell model: nominal durations, rate synergies
+    and a predicted mean and 90 % interval for one run; model=paper (the default) plans from the authors'
+    collections."""
     from harness import SAFETY_AREAS
     from services.runtime import extjson
     from services.statistics import fit
@@ -64,13 +66,13 @@ def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
     nominal = {(d["agent"], d["name"]): d["nominal"] for d in model}
     try:
         stack.store.replace_all(st.CELL_MODEL, [{**d, "results": 1224, "updated": 1.7e9} for d in model])
-        syn = stack.solve({"goal": goal_yaml(), "mode": "synergy", "time_limit": 2})
+        syn = stack.solve({"goal": goal_yaml(), "mode": "synergy", "time_limit": 2, "model": "cell_model"})
         report = syn["planner"]
         assert report["model"] == {"source": "cell_model", "results": 1224} and "warnings" not in report
         p = report["prediction"]
         assert p["level"] == 0.9 and p["samples"] == 1000
         assert p["interval"][0] < p["mean"] < p["interval"][1] and p["point"] == pytest.approx(report["predicted_makespan"])
-        base = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1})
+        base = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1, "model": "cell_model"})
         orange = next(t for t in base["tasks"] if t["name"] == "pick_orange_box")
         # a baseline plans with the nominal durations (no coupling) and predicts with the whole model
         assert orange["t_end_planned"] - orange["t_start_planned"] >= nominal[(ROBOT, "pick_orange_box")] - 1e-6
@@ -79,9 +81,9 @@ def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
         assert report["source"] == min(report["candidates"], key=report["candidates"].get)
         paper = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1, "model": "paper"})
         assert paper["planner"]["model"] == {"source": "paper"}
-        with pytest.raises(RemoteError) as exc:
+        with pytest.raises(schemas.SchemaError) as exc:  # refused by the client before it is sent
             stack.solve({"goal": goal_yaml(), "model": "tea_leaves"})
-        assert exc.value.code == "invalid" and "model" in exc.value.reason
+        assert "model" in exc.value.reason
     finally:
         stack.store[st.CELL_MODEL].delete_many({"cell": stack.store.cfg.cell})
 
@@ -97,9 +99,12 @@ def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
     ({"goal": 5}, "invalid", "goal"),
 ])
 def test_bad_goals_get_an_error_reply_with_the_reason(stack, request_, code, needle):
-    with pytest.raises(RemoteError) as exc:
+    # a request outside the schema is refused by the client before it is sent (the service's own
+    # answer to such bytes is the fuzz test's), the rest by the planner with its reason
+    with pytest.raises((RemoteError, schemas.SchemaError)) as exc:
         stack.solve(request_)
-    assert exc.value.code == code and needle in exc.value.reason, exc.value.reason
+    assert needle in exc.value.reason, exc.value.reason
+    assert not isinstance(exc.value, RemoteError) or exc.value.code == code
 
 
 def test_rest_plans_solve_get_and_dispatch(stack):
@@ -158,7 +163,7 @@ def test_a_robot_slower_than_planned_triggers_a_replan_that_shortens_the_run(sta
     fixed = {**plan, "recipe": plan["recipe"] + "-fixed", "planner": {**plan["planner"], "replan": False}}
     online = {**plan, "recipe": plan["recipe"] + "-online"}
     for p in (fixed, online):
-        assert stack.bus.request(stack.bus.key("dispatcher", "plan"), p, timeout=30)["accepted"]
+        assert DispatcherClient(stack.bus).submit(p)["accepted"]
     for p in (fixed, online):
         assert stack.events.wait_for(p["recipe"], timeout=60)["event"] == "finished"
     replans = [e for e in stack.events.events if e["recipe"] == online["recipe"] and e["event"] == "replanned"]
@@ -166,7 +171,7 @@ def test_a_robot_slower_than_planned_triggers_a_replan_that_shortens_the_run(sta
     assert not [e for e in stack.events.events if e["recipe"] == fixed["recipe"] and e["event"] == "replanned"]
     for p in (fixed, online):
         assert stack.store.count(st.TASK_RESULTS, {"recipe": p["recipe"], "outcome": 1}) == len(plan["tasks"])
-    run = stack.bus.request(stack.bus.key("dispatcher", "command"), {"recipe": online["recipe"], "command": "status"})
+    run = DispatcherClient(stack.bus).status(online["recipe"])
     report = run["plan"]["planner"]
     assert report["source"] == "replan" and report["replanned"]["moved"]
     assert report["replanned"]["corrections"][f"{ROBOT}/pick_blue_box"] == pytest.approx(3.0, rel=0.15)
@@ -192,7 +197,7 @@ def test_solve_survives_garbage_and_answers_every_query(stack):
     payloads = GARBAGE + [json.dumps(mutate(rng, rng.choice(examples))).encode() for _ in range(30)]
     errors = 0
     for payload in payloads:
-        replies = list(stack.bus._session.get(stack.bus.key("planner", "solve"), payload=payload, timeout=30))
+        replies = list(stack.bus._session.get(contract.PLANNER_SOLVE.key(stack.bus.cfg.cell), payload=payload, timeout=30))
         assert replies, f"no reply to {payload[:80]!r}"
         if replies[0].err is not None:
             errors += 1

@@ -12,6 +12,7 @@ import pytest
 from harness import free_port, wait_port, wait_until
 from planner_service.planner_service_lib import goal_yaml
 from support.pipeline import EventLog, import_properties, wait_alive
+from services.clients import DispatcherClient, PlannerClient
 from services.runtime import store as st
 from services.runtime.access import OPERATOR, hmi_identity
 from services.runtime.bus import Bus
@@ -64,17 +65,18 @@ def simcell(start, stack_env, cfg, tmp_path):
 
 def test_replanning_in_the_simulated_cell_uses_the_model_learned_meanwhile(simcell):
     bus, store, events = simcell
-    plan = bus.request(bus.key("planner", "solve"), {"goal": goal_yaml(), "mode": "synergy", "time_limit": 2,
-                                                     "replan": True}, timeout=60)
+    plan = PlannerClient(bus).solve({"goal": goal_yaml(), "mode": "synergy", "time_limit": 2, "replan": True,
+                                     "model": "cell_model"})
     assert plan["planner"]["model"] == {"source": "cell_model", "results": 48}
     planned_end = plan["planner"]["predicted_makespan"]
     before = {(d["agent"], d["name"]): d["nominal"] for d in store.find(st.CELL_MODEL)}
     recipe = "replan-sim"
-    reply = bus.request(bus.key("dispatcher", "plan"), {**plan, "recipe": recipe}, timeout=30)
+    dispatcher = DispatcherClient(bus)
+    reply = dispatcher.submit({**plan, "recipe": recipe})
     assert reply["accepted"]
     assert events.wait_for(recipe, timeout=300)["event"] == "finished"
     replans = [e for e in events.events if e["recipe"] == recipe and e["event"] == "replanned"]
-    run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
+    run = dispatcher.status(recipe)
     report = run["plan"]["planner"]
     assert replans and report["replans"] >= 1 and report["source"] == "replan"
     # the re-plan read the cell model the statistics service had refitted with this run's results

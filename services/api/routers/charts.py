@@ -26,12 +26,11 @@ def chart(kind: Literal["durations", "synergy-heatmap", "synergy-bars", "timelin
     req = {"kind": kind.replace("-", "_"), "format": fmt}
     req.update({k: v for k, v in {"agent": agent, "concurrent_agent": concurrent_agent, "recipe": recipe}.items()
                 if v is not None})
-    return _picture(services.ask("statistics/chart", "statistics_chart_request", req, 60.0, "statistics"))
+    return _picture(services.ask("statistics", lambda client: client.chart(req, 60.0)))
 
 
 @router.get("/cell.png", tags=["cell"], responses={200: {"content": {"image/png": {}}}}, response_class=Response)
 def cell_picture(services: Forward, width: Annotated[int, Query(ge=64, le=1920)] = 960,
                  height: Annotated[int, Query(ge=64, le=1080)] = 600) -> Response:
     """The simulated cell as it is now (robot, human, cubes, safety zone)."""
-    return _picture(services.ask("executor/render", "cell_render_request", {"width": width, "height": height},
-                                 30.0, "executor"))
+    return _picture(services.ask("executor", lambda client: client.render(width, height, 30.0)))

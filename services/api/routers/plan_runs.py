@@ -16,7 +16,8 @@ router = Router(prefix="/plan-runs", tags=["plan runs"])
 @router.post("", status_code=202, dependencies=WRITER)
 def submit_plan(plan: PlanBody, services: Forward) -> PlanSubmitReply:
     """Hand a plan to the cell's dispatcher; it is checked (tasks, agents, precedence) before it runs."""
-    return services.ask("dispatcher/plan", "plan", {**plan.sent(), "cell": services.cell}, 30.0, "dispatcher")
+    body = {**plan.sent(), "cell": services.cell}
+    return services.ask("dispatcher", lambda client: client.submit(body))
 
 
 @router.get("")
@@ -38,5 +39,4 @@ def get_plan_run(recipe: str, store: Store, cell: Cell) -> PlanRun:
 
 @router.post("/{recipe}/cancel", dependencies=WRITER)
 def cancel_plan_run(recipe: str, services: Forward) -> PlanRun:
-    return services.ask("dispatcher/command", "plan_command", {"recipe": recipe, "command": "cancel"},
-                        10.0, "dispatcher")
+    return services.ask("dispatcher", lambda client: client.cancel(recipe))

@@ -20,8 +20,8 @@ def create_plan(request: SolveRequest, services: Forward) -> Plan:
     """Plan a goal with the cell's learned durations and synergies. Body: `goal` (our JSON goal, or the
     authors' goal YAML as a string), `mode` (baseline, synergy, not-neighbouring), `time_limit` (s).
     The plan is stored; dispatch it with `POST /plans/{plan_id}/dispatch`."""
-    limit = float(request.time_limit or 120.0)
-    return services.ask("planner/solve", "planner_solve_request", request.sent(), limit + 30.0, "planner")
+    body = request.sent()
+    return services.ask("planner", lambda client: client.solve(body))
 
 
 @router.get("/{plan_id}")
@@ -43,4 +43,4 @@ def dispatch_plan(plan_id: PlanId, store: Store, services: Forward,
         plan["policy"] = given["policy"]
     if "replan" in given:
         plan["planner"] = {**(plan.get("planner") or {}), "replan": given["replan"]}
-    return services.ask("dispatcher/plan", "plan", plan, 30.0, "dispatcher")
+    return services.ask("dispatcher", lambda client: client.submit(plan))

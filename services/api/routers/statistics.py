@@ -73,5 +73,5 @@ def get_cell_model(state: State, cell: Cell, agent: NameFilter = None, name: Nam
 def recompute(state: State, services: Forward,
               request: Annotated[Optional[RecomputeRequest], Body()] = None) -> RecomputeReply:
     """Recompute durations and synergies now (synchronously) with the chosen method."""
-    return services.ask("statistics/recompute", "statistics_request", request.sent() if request else {}, state.cfg.statistics_timeout,
-                        "statistics")
+    body = request.sent() if request else {}
+    return services.ask("statistics", lambda client: client.recompute(body, state.cfg.statistics_timeout))
