@@ -23,8 +23,8 @@ class DispatcherClient:
     """With `watch`, the client hears every plan event of its cell from now on (so a run
     submitted next is followed from its first event): `follow` needs it."""
 
-    def __init__(self, bus: Bus, watch: bool = False):
-        self.bus = bus
+    def __init__(self, bus: Bus, watch: bool = False, cell: str | None = None):
+        self.bus, self.cell = bus, cell  # cell: another cell than the bus's (the API serves any), for requests
         self.events: queue.Queue | None = None
         if watch:
             self.events = queue.Queue()
@@ -32,7 +32,7 @@ class DispatcherClient:
 
     def submit(self, plan: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
         """The dispatcher's plan_submit_reply; RemoteError (invalid, conflict) if refused."""
-        return self.bus.request(contract.DISPATCHER_PLAN, plan, timeout)
+        return self.bus.request(contract.DISPATCHER_PLAN, plan, timeout, cell=self.cell)
 
     def status(self, recipe: str, timeout: float | None = None) -> dict[str, Any]:
         """The run's plan_run document; RemoteError not_found for an unknown recipe."""
@@ -47,7 +47,8 @@ class DispatcherClient:
         return self._command(recipe, "replace", **extra)
 
     def _command(self, recipe: str, command: str, timeout: float | None = None, **extra: Any) -> dict[str, Any]:
-        return self.bus.request(contract.DISPATCHER_COMMAND, {"recipe": recipe, "command": command, **extra}, timeout)
+        return self.bus.request(contract.DISPATCHER_COMMAND, {"recipe": recipe, "command": command, **extra}, timeout,
+                                cell=self.cell)
 
     def follow(self, recipe: str, timeout: float,
                on_event: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:

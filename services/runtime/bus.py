@@ -202,13 +202,15 @@ class Bus:
 
         self._worker(q, work, f"query:{key_expr}")
 
-    def request(self, door: Door, message: Any, timeout: float | None = None, **fields: str) -> Any:
-        """Send a query (validated) and return the first reply, validated against the door's
-        reply schema; RemoteError on an error reply, NoReply when nobody answers within
-        timeout (the door's unless given), BusError on a reply that breaks the contract."""
+    def request(self, door: Door, message: Any, timeout: float | None = None, cell: str | None = None,
+                **fields: str) -> Any:
+        """Send a query (validated) to this bus's cell (or `cell`) and return the first reply,
+        validated against the door's reply schema; RemoteError on an error reply, NoReply when
+        nobody answers within timeout (the door's unless given), BusError on a reply that breaks
+        the contract."""
         timeout = door.timeout if timeout is None else timeout
         schemas.validate(door.schema, message)
-        key = door.key(self.cfg.cell, **fields)
+        key = door.key(cell or self.cfg.cell, **fields)
         replies = self._session.get(key, payload=_encode(message), timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
@@ -231,9 +233,10 @@ class Bus:
         self._entities.append(self._session.liveliness().declare_token(
             contract.ALIVE.key(self.cfg.cell, service=self.service)))
 
-    def alive_services(self, timeout: float = 1.0) -> set[str]:
+    def alive_services(self, timeout: float = 1.0, cell: str | None = None) -> set[str]:
+        """The services of this bus's cell (or of `cell`) that are up."""
         found = set()
-        for reply in self._session.liveliness().get(contract.ALIVE.key(self.cfg.cell), timeout=timeout):
+        for reply in self._session.liveliness().get(contract.ALIVE.key(cell or self.cfg.cell), timeout=timeout):
             if reply.ok is not None:
                 found.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
         return found
