@@ -16,6 +16,9 @@
 # Required: HRC_CELL (lower case: it is part of the compose project name).
 # Optional: HRC_API_PUBLISH (8000: host port of this cell's API), HRC_MONGO_DB (coworkcell),
 #   HRC_LOG_LEVEL (INFO), HRC_IMAGE_TAG (latest), HRC_PLANNER_WORKERS (2: CP-SAT threads).
+# Zenoh: each service authenticates to the site router as its identity (api, statistics,
+# planner), with the password compose.site.yaml's `credentials` made in its volume
+# (hrc-site-credentials-<name>, shared by every cell's project: start compose.site.yaml first).
 
 name: hrc-site-${HRC_CELL:?set HRC_CELL to the cell these site services serve (see compose.site-cell.yaml)}
 
@@ -30,6 +33,8 @@ x-hrc-env: &hrc-env
   HRC_MONGO_DB: ${HRC_MONGO_DB:-coworkcell}
   HRC_LOG_LEVEL: ${HRC_LOG_LEVEL:-INFO}
   HRC_DATA_DIR: /var/lib/hrc
+  HRC_HUMANS: ${HRC_HUMANS:-human_right_arm}
+  HRC_CREDENTIALS_DIR: /run/hrc/credentials
 
 x-hrc-service: &hrc-service
   image: coworkcell:${HRC_IMAGE_TAG:-latest}
@@ -39,8 +44,6 @@ x-hrc-service: &hrc-service
   init: true
   restart: unless-stopped
   environment: *hrc-env
-  volumes:
-    - hrc-data:/var/lib/hrc
   networks: [stack]
 
 # `hrc status --expect <name>` exits 0 once the service's liveliness token is on the bus.
@@ -49,7 +52,6 @@ x-hrc-health: &hrc-health
   timeout: 10s
   retries: 3
   start_period: 30s
-  start_interval: 2s
 
 services:
   api:
@@ -57,6 +59,7 @@ services:
     command: ["python", "-m", "services.api"]
     environment:
       <<: *hrc-env
+      HRC_ZENOH_USER: api
       # Reads may go to a secondary while there is no primary (a failover), so dashboards
       # keep answering; writes always go to the primary.
       HRC_MONGO_URL: mongodb://${MONGO_APP_USERNAME:?set MONGO_APP_USERNAME in deploy/site/.env}:${MONGO_APP_PASSWORD:?set MONGO_APP_PASSWORD in deploy/site/.env}@mongo1:27017,mongo2:27018,mongo3:27019/?replicaSet=rs0&authSource=admin&w=majority&retryWrites=true&readPreference=primaryPreferred
@@ -65,6 +68,9 @@ services:
       HRC_API_TOKEN: ${HRC_API_TOKEN:?set HRC_API_TOKEN in deploy/site/.env}
     ports:
       - ${HRC_API_PUBLISH:-8000}:8000
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-api:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       # On the bus, and /health answers 200 (store reachable); slim has no curl.
@@ -73,6 +79,12 @@ services:
   statistics:
     <<: *hrc-service
     command: ["python", "-m", "services.statistics"]
+    environment:
+      <<: *hrc-env
+      HRC_ZENOH_USER: statistics
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-statistics:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "statistics"]
@@ -82,7 +94,11 @@ services:
     command: ["python", "-m", "services.planner"]
     environment:
       <<: *hrc-env
+      HRC_ZENOH_USER: planner
       HRC_PLANNER_WORKERS: ${HRC_PLANNER_WORKERS:-2}
+    volumes:
+      - hrc-data:/var/lib/hrc
+      - credentials-planner:/run/hrc/credentials:ro
     healthcheck:
       <<: *hrc-health
       test: ["CMD", "hrc", "status", "--expect", "planner"]
@@ -95,3 +111,13 @@ networks:
 
 volumes:
   hrc-data: {}
+  # compose.site.yaml's: each service's own Zenoh password.
+  credentials-api:
+    name: hrc-site-credentials-api
+    external: true
+  credentials-statistics:
+    name: hrc-site-credentials-statistics
+    external: true
+  credentials-planner:
+    name: hrc-site-credentials-planner
+    external: true

@@ -26,10 +26,16 @@
 # discovery: containers here resolve them by compose DNS, cell machines by extra_hosts
 # (compose.cell.yaml maps them to HRC_SITE_ADDR).
 #
-# Zenoh access control (zenoh-site-router.json5) tells the site's services from cell routers
-# by the router's interface: stack0 (network hrc-site-stack) or edge0 (network hrc-site-edge,
-# behind the published port). Fixed interface names need Docker Engine >= 28.1 and Compose
-# >= 2.36, as for the single-machine compose.yaml.
+# Zenoh access control by identity, as in the one-machine compose.yaml: on first start the
+# one-shot `credentials` (deploy/site/credentials.py; HRC_CELLS lists the cells, default
+# cell1) gives the site's services (api, statistics, planner: compose.site-cell.yaml) and each
+# cell router (cell-router-<cell>) a Zenoh password, and writes the site router's
+# configuration, generated from services.runtime.access: each site service may do only what
+# its identity is granted, and a cell router only what its cell's services may do, on
+# hrc/<cell>/** only. A client without credentials cannot connect. Each cell router's password
+# goes to its cell machine (HRC_CELL_ROUTER_PASSWORD, README.md "Access control"). A cell
+# added later: add it to HRC_CELLS and run `credentials` again (`up -d` does), then restart
+# site-router. Needs Docker Engine >= 24 and Compose >= 2.20 (tests/compose checks that).
 
 name: hrc-site
 
@@ -51,7 +57,6 @@ x-mongo-health: &mongo-health
   timeout: 10s
   retries: 3
   start_period: 60s
-  start_interval: 2s
 
 services:
   mongo1:
@@ -124,24 +129,44 @@ services:
       mongo3:
         condition: service_healthy
 
+  credentials:
+    image: coworkcell:${HRC_IMAGE_TAG:-latest}
+    build:
+      context: ../..
+      dockerfile: deploy/Dockerfile
+    # Root, to hand each file to the user of the container that reads it; no network.
+    user: "0:0"
+    network_mode: none
+    restart: "no"
+    command: ["python", "/opt/site/credentials.py", "site", "--out", "/secrets"]
+    environment:
+      HRC_CELLS: ${HRC_CELLS:-cell1}
+      HRC_HUMANS: ${HRC_HUMANS:-human_right_arm}
+      HRC_DATA_DIR: /tmp/hrc
+    volumes:
+      - ./credentials.py:/opt/site/credentials.py:ro
+      - credentials-router:/secrets/router
+      - credentials-cells:/secrets/cells
+      - credentials-api:/secrets/api
+      - credentials-statistics:/secrets/statistics
+      - credentials-planner:/secrets/planner
+      - credentials-operator:/secrets/operator
+
   site-router:
     # Same Zenoh release as the eclipse-zenoh Python client (pyproject: >=1.10,<1.11).
     image: eclipse/zenoh:1.10.2
-    command: ["-c", "/etc/zenoh/site-router.json5"]
+    # The configuration `credentials` generated, with the dictionary of the site's identities.
+    command: ["-c", "/etc/zenoh/hrc/router.json5"]
     init: true
     restart: unless-stopped
     volumes:
-      - ./zenoh-site-router.json5:/etc/zenoh/site-router.json5:ro
-    networks:
-      stack:
-        interface_name: stack0
-      edge:
-        interface_name: edge0
-        # The published port is mapped into the gateway network: make that `edge`, so cell
-        # routers arrive on edge0, never on stack0.
-        gw_priority: 1
+      - credentials-router:/etc/zenoh/hrc:ro
+    networks: [stack]
     ports:
       - ${HRC_SITE_BIND:-0.0.0.0}:7447:7447
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
     healthcheck:
       # The image is alpine with busybox; zenohd has no health command of its own.
       test: ["CMD", "nc", "-z", "127.0.0.1", "7447"]
@@ -149,21 +174,28 @@ services:
       timeout: 5s
       retries: 3
       start_period: 10s
-      start_interval: 1s
 
 networks:
-  # The site's containers, this project's and every compose.site-cell.yaml project's; the
-  # only network the site router's ACL trusts. Fixed names so other projects can join.
+  # The site's containers, this project's and every compose.site-cell.yaml project's. Fixed
+  # name so other projects can join. Who may do what on the bus is decided by identity.
   stack:
     name: hrc-site-stack
-  # The site router's side for the cell routers (through the published port).
-  edge:
-    name: hrc-site-edge
 
 volumes:
   mongo1-data: {}
   mongo2-data: {}
   mongo3-data: {}
+  # One per container: only its own secrets (credentials.py). Fixed names: the services of
+  # compose.site-cell.yaml (other projects) mount theirs.
+  credentials-router: {}
+  credentials-cells: {}
+  credentials-api:
+    name: hrc-site-credentials-api
+  credentials-statistics:
+    name: hrc-site-credentials-statistics
+  credentials-planner:
+    name: hrc-site-credentials-planner
+  credentials-operator: {}
 
 secrets:
   mongo-keyfile:

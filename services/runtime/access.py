@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 PUBLISH, SUBSCRIBE, SERVE, QUERY, TOKEN, WATCH = "publish", "subscribe", "serve", "query", "token", "watch"
+ROUTE = "route"  # a router-to-router link: pass on the other side's declarations (link_grants)
 
 # What the router checks for each verb: (Zenoh ACL message, flow). Ingress is what the
 # identity sends to the router, egress what the router forwards to it.
@@ -31,6 +32,11 @@ VERB_MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
     TOKEN: (("liveliness_token", "ingress"),),
     WATCH: (("liveliness_query", "ingress"), ("declare_liveliness_subscriber", "ingress"),
             ("liveliness_token", "egress"), ("reply", "egress")),
+    # Routers propagate their clients' declarations with the clients' key-expressions (such as
+    # hrc/*/results/stored), broader than one cell's keys. A declaration carries no data: what
+    # then flows on the link (puts, queries, replies, tokens) is still checked key by key.
+    ROUTE: tuple((message, flow) for message in ("declare_subscriber", "declare_queryable",
+                                                 "declare_liveliness_subscriber") for flow in ("ingress", "egress")),
 }
 
 # Every identity: its own liveliness token, the notices of what it rejected, and who is alive
@@ -156,11 +162,22 @@ def _matches(pattern: str, key: str) -> bool:
 
 # -- the router's configuration -------------------------------------------------------
 
-def acl_config(roster: Roster) -> dict[str, Any]:
+def link_grants(roster: Roster, cell: str, behind: list[str]) -> list[tuple[str, str]]:
+    """What a router-to-router link may carry: what the identities behind the other router
+    may do, on one cell's keys only (a cell router cannot speak for another cell)."""
+    table = grants(roster)
+    keys = [(verb, f"hrc/{cell}/{key.removeprefix('hrc/*/')}") for identity in behind for verb, key in table[identity]]
+    return [*dict.fromkeys(keys), (ROUTE, "hrc/**")]
+
+
+def acl_config(roster: Roster, links: dict[str, tuple[dict[str, list[str]], list[tuple[str, str]]]] | None = None
+               ) -> dict[str, Any]:
     """The router's `access_control`: one subject and one policy per identity (by Zenoh
-    user name), one rule per identity, message and flow with its keys; everything else denied."""
+    user name) and per router link in `links` (id -> (subject attributes, link_grants)), one
+    rule per identity, message and flow with its keys; everything else denied."""
     rules, subjects, policies = [], [], []
-    for identity, keys in grants(roster).items():
+    entries = [(identity, {"usernames": [identity]}, keys) for identity, keys in grants(roster).items()]
+    for identity, subject, keys in entries + [(name, subject, keys) for name, (subject, keys) in (links or {}).items()]:
         by_message: dict[tuple[str, str], list[str]] = {}
         for verb, key in keys:
             for message, flow in VERB_MESSAGES[verb]:
@@ -172,15 +189,16 @@ def acl_config(roster: Roster) -> dict[str, Any]:
             ids.append(f"{identity}/{message}/{flow}")
             rules.append({"id": ids[-1], "permission": "allow", "messages": [message], "flows": [flow],
                           "key_exprs": key_exprs})
-        subjects.append({"id": identity, "usernames": [identity]})
+        subjects.append({"id": identity, **subject})
         policies.append({"id": identity, "rules": ids, "subjects": [identity]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
 
-def router_config(roster: Roster, listen: list[str], dictionary_file: str) -> dict[str, Any]:
+def router_config(roster: Roster, listen: list[str], dictionary_file: str,
+                  links: dict[str, tuple[dict[str, list[str]], list[tuple[str, str]]]] | None = None) -> dict[str, Any]:
     """The whole router configuration: listeners, no scouting, user/password authentication
-    against `dictionary_file`, and the access control of the table."""
+    against `dictionary_file`, and the access control of the table (and of `links`)."""
     return {
         "mode": "router",
         "listen": {"endpoints": listen},
@@ -188,7 +206,7 @@ def router_config(roster: Roster, listen: list[str], dictionary_file: str) -> di
         # LAN discover the cell.
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary_file}}},
-        "access_control": acl_config(roster),
+        "access_control": acl_config(roster, links),
     }
 
 

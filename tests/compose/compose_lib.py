@@ -71,3 +71,43 @@ def service_config_classes(name: str) -> list[type[RuntimeConfig]]:
     classes = [c for _, c in inspect.getmembers(module, inspect.isclass)
                if issubclass(c, RuntimeConfig) and c.__module__ == module.__name__]
     return classes or [RuntimeConfig]
+
+
+# What the compose files (compose.yaml, deploy/site/) must not use, with the release that brought it (Compose file attributes
+# by Compose version; what the engine must support by Engine version).
+SERVICE_FEATURES = {
+    "develop": "Compose 2.22", "post_start": "Compose 2.30", "pre_stop": "Compose 2.30", "provider": "Compose 2.36",
+    "models": "Compose 2.38", "use_api_socket": "Compose 2.35", "label_file": "Compose 2.32", "gpus": "Compose 2.30",
+}
+HEALTHCHECK_FEATURES = {"start_interval": "Docker Engine 25"}
+NETWORK_FEATURES = {"interface_name": "Docker Engine 28.1 / Compose 2.36", "gw_priority": "Docker Engine 28 / Compose 2.33",
+                    "mac_address": "Docker Engine 25 / Compose 2.23", "driver_opts": "Docker Engine 26 / Compose 2.27"}
+BUILD_FEATURES = {"entitlements": "Compose 2.27", "privileged": "Compose 2.27"}
+TOP_FEATURES = {"models": "Compose 2.38"}
+
+
+def newer_features(project: dict, text: str) -> list[str]:
+    """Everything in a loaded project (and its YAML text) that Engine 24 / Compose 2.20 lack."""
+    found = [f"YAML tag {tag} (Compose 2.24)" for tag in ("!reset", "!override") if tag in text]
+    found += [f"top-level {k} ({v})" for k, v in TOP_FEATURES.items() if project.get(k)]
+    for kind in ("configs", "secrets"):
+        for name, item in (project.get(kind) or {}).items():
+            for key in ("content", "environment"):
+                if item.get(key):
+                    found.append(f"{kind}.{name}.{key} (Compose 2.23)")
+    for name, svc in project["services"].items():
+        found += [f"{name}.{k} ({v})" for k, v in SERVICE_FEATURES.items() if svc.get(k)]
+        found += [f"{name}.healthcheck.{k} ({v})" for k, v in HEALTHCHECK_FEATURES.items()
+                  if (svc.get("healthcheck") or {}).get(k)]
+        found += [f"{name}.build.{k} ({v})" for k, v in BUILD_FEATURES.items() if (svc.get("build") or {}).get(k)]
+        for net, opts in (svc.get("networks") or {}).items():
+            found += [f"{name}.networks.{net}.{k} ({v})" for k, v in NETWORK_FEATURES.items() if (opts or {}).get(k)]
+        for v in svc.get("volumes", []):
+            if (v.get("volume") or {}).get("subpath"):
+                found.append(f"{name}.volumes {v['target']}: volume.subpath (Docker Engine 26 / Compose 2.23)")
+            if v.get("type") == "image":
+                found.append(f"{name}.volumes {v['target']}: type image (Docker Engine 28 / Compose 2.35)")
+        for f in svc.get("env_file") or []:
+            if isinstance(f, dict) and (f.get("required") is False or f.get("format")):
+                found.append(f"{name}.env_file {f.get('path')}: required/format (Compose 2.24)")
+    return found

@@ -30,7 +30,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
-from compose.compose_lib import (assert_bus_healthcheck, bus_name, command_text, published, run_checker,
+from compose.compose_lib import (assert_bus_healthcheck, newer_features, bus_name, command_text, published, run_checker,
                                  service_config_classes)
 
 from services.hrc import credentials as creds
@@ -192,52 +192,12 @@ def test_services_share_one_image_built_from_deploy_dockerfile(experiment_projec
 
 # -- no feature newer than Docker Engine 24 / Compose 2.20 -----------------------------------
 
-# What compose.yaml must not use, with the release that brought it (Compose file attributes
-# by Compose version; what the engine must support by Engine version).
-SERVICE_FEATURES = {
-    "develop": "Compose 2.22", "post_start": "Compose 2.30", "pre_stop": "Compose 2.30", "provider": "Compose 2.36",
-    "models": "Compose 2.38", "use_api_socket": "Compose 2.35", "label_file": "Compose 2.32", "gpus": "Compose 2.30",
-}
-HEALTHCHECK_FEATURES = {"start_interval": "Docker Engine 25"}
-NETWORK_FEATURES = {"interface_name": "Docker Engine 28.1 / Compose 2.36", "gw_priority": "Docker Engine 28 / Compose 2.33",
-                    "mac_address": "Docker Engine 25 / Compose 2.23", "driver_opts": "Docker Engine 26 / Compose 2.27"}
-BUILD_FEATURES = {"entitlements": "Compose 2.27", "privileged": "Compose 2.27"}
-TOP_FEATURES = {"models": "Compose 2.38"}
-
-
-def newer_features(project: dict, text: str) -> list[str]:
-    """Everything in a loaded project (and its YAML text) that Engine 24 / Compose 2.20 lack."""
-    found = [f"YAML tag {tag} (Compose 2.24)" for tag in ("!reset", "!override") if tag in text]
-    found += [f"top-level {k} ({v})" for k, v in TOP_FEATURES.items() if project.get(k)]
-    for kind in ("configs", "secrets"):
-        for name, item in (project.get(kind) or {}).items():
-            for key in ("content", "environment"):
-                if item.get(key):
-                    found.append(f"{kind}.{name}.{key} (Compose 2.23)")
-    for name, svc in project["services"].items():
-        found += [f"{name}.{k} ({v})" for k, v in SERVICE_FEATURES.items() if svc.get(k)]
-        found += [f"{name}.healthcheck.{k} ({v})" for k, v in HEALTHCHECK_FEATURES.items()
-                  if (svc.get("healthcheck") or {}).get(k)]
-        found += [f"{name}.build.{k} ({v})" for k, v in BUILD_FEATURES.items() if (svc.get("build") or {}).get(k)]
-        for net, opts in (svc.get("networks") or {}).items():
-            found += [f"{name}.networks.{net}.{k} ({v})" for k, v in NETWORK_FEATURES.items() if (opts or {}).get(k)]
-        for v in svc.get("volumes", []):
-            if (v.get("volume") or {}).get("subpath"):
-                found.append(f"{name}.volumes {v['target']}: volume.subpath (Docker Engine 26 / Compose 2.23)")
-            if v.get("type") == "image":
-                found.append(f"{name}.volumes {v['target']}: type image (Docker Engine 28 / Compose 2.35)")
-        for f in svc.get("env_file") or []:
-            if isinstance(f, dict) and (f.get("required") is False or f.get("format")):
-                found.append(f"{name}.env_file {f.get('path')}: required/format (Compose 2.24)")
-    return found
-
-
 def test_nothing_newer_than_engine_24_and_compose_2_20(experiment_project):
     assert newer_features(experiment_project, COMPOSE_FILE.read_text()) == []
 
 
 def test_the_version_check_rejects_each_newer_feature(tmp_path):
-    """Each feature above, written in a file, is found: the check above cannot pass by accident."""
+    """Each feature newer_features knows, written in a file, is found: the check cannot pass by accident."""
     cases = {
         "healthcheck start_interval": "services:\n  a:\n    image: busybox\n    healthcheck:\n      test: [CMD, 'true']\n"
                                       "      start_interval: 1s\n",

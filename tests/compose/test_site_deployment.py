@@ -2,18 +2,18 @@
 
 Static, with no Docker engine: the three compose files (site, site services per cell, cell)
 are loaded by deploy/compose-check (compose-go, the loader of `docker compose`) with test
-values; the router configurations are parsed by the eclipse-zenoh 1.10 parser, the cell
-router's template after rendering by its own entrypoint script; the replica-set init
-script runs under node against a stub MongoDB.
+values; deploy/site/credentials.py generates a site's and a cell's credentials and router
+configurations, which are parsed by the eclipse-zenoh 1.10 parser and compared with what
+services.runtime.access generates; the replica-set init script runs under node against a
+stub MongoDB.
 
-Live, with no Docker engine either: a site router and a cell router, each loaded from the
-deployment's own configuration file, run as separate processes (zenoh-python sessions in
-router mode, on loopback) with clients configured exactly like the services'
-(services.runtime.bus.zenoh_config). Messages, queries and liveliness cross the two routers;
-the access control of both routers is exercised; the site router is killed and restarted
-and the clients and the cell router reconnect by themselves. The ACL subjects are matched
-by Zenoh id instead of network interface (every link here is on loopback), so the rules
-and policies under test are the shipped ones.
+Live, with no Docker engine either: a site router and a cell router, each run on the
+configuration and passwords credentials.py generated, as separate processes (zenoh-python
+sessions in router mode, on loopback), the cell router logged in to the site router as its
+own identity, with clients authenticated like the services
+(services.runtime.bus.zenoh_config). Results, queries and liveliness cross the two routers;
+each identity's rights, and a cell router's limit to its own cell, are exercised; the site
+router is killed and restarted and the clients and the cell router reconnect by themselves.
 """
 from __future__ import annotations
 
@@ -33,10 +33,15 @@ from typing import Any, Callable
 
 import pytest
 
-from compose.compose_lib import assert_bus_healthcheck, bus_name, command_text, mounts, published, run_checker, service_config_classes
+from compose.compose_lib import (assert_bus_healthcheck, bus_name, command_text, mounts, newer_features, published,
+                                 run_checker, service_config_classes)
 
 from services.hrc.stack import SERVICES, service_argv
+from services.runtime import access
 from services.runtime.config import RuntimeConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "deploy" / "site"))
+import credentials as site_creds  # noqa: E402  (deploy/site/credentials.py: a script, not a package)
 
 REPO = Path(__file__).resolve().parents[2]
 SITE_DIR = REPO / "deploy" / "site"
@@ -44,25 +49,26 @@ SITE_FILE = SITE_DIR / "compose.site.yaml"
 SITE_CELL_FILE = SITE_DIR / "compose.site-cell.yaml"
 CELL_FILE = SITE_DIR / "compose.cell.yaml"
 COMPOSE_FILES = (SITE_FILE, SITE_CELL_FILE, CELL_FILE)
-SITE_ROUTER = SITE_DIR / "zenoh-site-router.json5"
-CELL_ROUTER_TEMPLATE = SITE_DIR / "zenoh-cell-router.json5"
-CELL_ROUTER_SCRIPT = SITE_DIR / "zenoh-cell-router.sh"
+CREDENTIALS = SITE_DIR / "credentials.py"
 RS_INITIATE = SITE_DIR / "mongo" / "rs-initiate.js"
 APP_USER_INITDB = REPO / "deploy" / "mongo" / "initdb"
 README = SITE_DIR / "README.md"
 
-CELL = "cell7"
+CELL, OTHER_CELL = "cell7", "cell8"
+ROSTER = access.Roster.of(RuntimeConfig())       # the agents the credentials containers default to
+ROUTER_PORT = int(site_creds.ROUTER_LISTEN.rpartition(":")[2])  # both routers' listener in their container
 SITE_ADDR = "192.0.2.10"           # TEST-NET-1: an address that is never anyone's machine
 MEMBERS = [("mongo1", 27017), ("mongo2", 27018), ("mongo3", 27019)]
 RS_NAME = "rs0"
-SITE_SERVICES = ("api", "statistics", "planner")            # compose.site-cell.yaml
+SITE_SERVICES = site_creds.SITE_SERVICES                    # compose.site-cell.yaml
 CELL_SERVICES = ("dispatcher", "task_manager", "executor", "hmi")  # compose.cell.yaml
-SITE_INFRA = ("mongo1", "mongo2", "mongo3", "mongo-init", "site-router")
+SITE_INFRA = ("mongo1", "mongo2", "mongo3", "mongo-init", "credentials", "site-router")
 MUST_BE_REQUIRED = {
     SITE_FILE: {"MONGO_INITDB_ROOT_USERNAME", "MONGO_INITDB_ROOT_PASSWORD", "MONGO_APP_USERNAME",
                 "MONGO_APP_PASSWORD", "HRC_MONGO_KEYFILE"},
     SITE_CELL_FILE: {"HRC_CELL", "MONGO_APP_USERNAME", "MONGO_APP_PASSWORD", "HRC_API_TOKEN"},
-    CELL_FILE: {"HRC_CELL", "HRC_SITE_ADDR", "MONGO_APP_USERNAME", "MONGO_APP_PASSWORD", "HRC_HMI_PIN"},
+    CELL_FILE: {"HRC_CELL", "HRC_SITE_ADDR", "MONGO_APP_USERNAME", "MONGO_APP_PASSWORD", "HRC_HMI_PIN",
+                "HRC_CELL_ROUTER_PASSWORD"},
 }
 SECRET_KEY = re.compile(r"(PASSWORD|TOKEN|SECRET|PIN|USERNAME|KEYFILE)\b")
 
@@ -120,7 +126,7 @@ def cell() -> dict:
 @pytest.fixture(scope="module")
 def app_services(site_cell, cell) -> dict[str, dict]:
     """Every coworkcell service of one cell, wherever it runs."""
-    return {**site_cell["services"], **{k: v for k, v in cell["services"].items() if k != "cell-router"}}
+    return {**site_cell["services"], **{k: v for k, v in cell["services"].items() if k not in ("credentials", "cell-router")}}
 
 
 def flag_value(command: list[str], flag: str) -> str:
@@ -140,7 +146,7 @@ def test_project_names(site, site_cell, cell):
 def test_service_names(site, site_cell, cell):
     assert set(site["services"]) == set(SITE_INFRA)
     assert set(site_cell["services"]) == set(SITE_SERVICES)
-    assert set(cell["services"]) == {"cell-router", *CELL_SERVICES}
+    assert set(cell["services"]) == {"credentials", "cell-router", *CELL_SERVICES}
 
 
 def test_each_stack_service_runs_exactly_once_per_cell():
@@ -178,21 +184,15 @@ def test_infrastructure_images(site, cell):
 
 # -- environment ----------------------------------------------------------------------------
 
-def router_listen_port(config: Path) -> int:
-    endpoints = json.loads(zenoh_config_file(config).get_json("listen/endpoints"))
-    assert len(endpoints) == 1
-    return int(endpoints[0].rpartition(":")[2])
-
-
 @pytest.mark.parametrize("name", SERVICES)
-def test_environment_points_each_service_at_its_router(app_services, cell_router_file, name):
+def test_environment_points_each_service_at_its_router(app_services, name):
     env = app_services[name]["environment"]
     assert env["HRC_CELL"] == CELL
     assert env["HRC_ZENOH_MODE"] == "client"
     if name in CELL_SERVICES:
-        assert env["HRC_ZENOH_CONNECT"] == f"tcp/cell-router:{router_listen_port(cell_router_file)}"
+        assert env["HRC_ZENOH_CONNECT"] == f"tcp/cell-router:{ROUTER_PORT}"
     else:
-        assert env["HRC_ZENOH_CONNECT"] == f"tcp/site-router:{router_listen_port(SITE_ROUTER)}"
+        assert env["HRC_ZENOH_CONNECT"] == f"tcp/site-router:{ROUTER_PORT}"
     assert env["HRC_MONGO_DB"] == "coworkcell"
     assert env["HRC_DATA_DIR"] == "/var/lib/hrc"
     assert mounts(app_services[name])["/var/lib/hrc"]["type"] == "volume", f"{name}: state not on a volume"
@@ -233,9 +233,9 @@ def test_cell_machine_reaches_the_site_by_address(cell):
         hosts = cell["services"][name]["extra_hosts"]
         entries = dict(re.fullmatch(r"([^=:]+)[=:](.+)", h).groups() for h in hosts)
         assert entries == {host: SITE_ADDR for host, _ in MEMBERS}, f"{name}: extra_hosts {hosts}"
-    router_env = cell["services"]["cell-router"]["environment"]
+    router_env = cell["services"]["credentials"]["environment"]
     assert router_env["HRC_CELL"] == CELL
-    assert router_env["HRC_SITE_ZENOH"] == f"tcp/{SITE_ADDR}:{router_listen_port(SITE_ROUTER)}"
+    assert router_env["HRC_SITE_ZENOH"] == f"tcp/{SITE_ADDR}:{ROUTER_PORT}"
 
 
 def test_site_services_share_the_site_network(site, site_cell):
@@ -265,7 +265,7 @@ def test_ports(site, site_cell, cell):
     # the names:ports in the set's configuration work from every machine.
     for host, port in MEMBERS:
         assert published(site["services"][host]) == [("0.0.0.0", port, str(port))]
-    site_port = router_listen_port(SITE_ROUTER)
+    site_port = ROUTER_PORT
     assert published(site["services"]["site-router"]) == [("0.0.0.0", site_port, str(site_port))]
     assert not site["services"]["mongo-init"].get("ports")
     # Zenoh clients on a cell's LAN: loopback only unless HRC_ZENOH_PUBLISH says otherwise.
@@ -530,20 +530,47 @@ def test_cell_services_wait_for_their_router_only(cell):
             "cell-router": {"condition": "service_healthy", "required": True}}, name
 
 
-def test_router_healthchecks_probe_the_listen_port(site, cell, cell_router_file):
-    for svc, port in ((site["services"]["site-router"], router_listen_port(SITE_ROUTER)),
-                      (cell["services"]["cell-router"], router_listen_port(cell_router_file))):
+def test_router_healthchecks_probe_the_listen_port(site, cell):
+    for svc, port in ((site["services"]["site-router"], ROUTER_PORT),
+                      (cell["services"]["cell-router"], ROUTER_PORT)):
         assert svc["healthcheck"]["test"] == ["CMD", "nc", "-z", "127.0.0.1", str(port)]
 
 
 def test_restart_policies(site, site_cell, cell):
     for project in (site, site_cell, cell):
         for name, svc in project["services"].items():
-            expected = "no" if name == "mongo-init" else "unless-stopped"
+            expected = "no" if name in ("mongo-init", "credentials") else "unless-stopped"
             assert svc.get("restart") == expected, f"{name}: restart {svc.get('restart')!r}"
 
 
-# -- router configurations, static ------------------------------------------------------------------
+# -- credentials and router configurations, static ------------------------------------------------
+
+def generate(machine: str, out: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """deploy/site/credentials.py as its container runs it, importing this checkout's runtime."""
+    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "PYTHONPATH": str(REPO), "HRC_DATA_DIR": str(out / "data"), **env}
+    return subprocess.run([sys.executable, str(CREDENTIALS), machine, "--out", str(out)], env=env,
+                          capture_output=True, text=True, timeout=60)
+
+
+def cell_router_password(site_out: Path, cell: str = CELL) -> str:
+    return access.read_secret(access.password_file(site_out / site_creds.CELLS_VOLUME, site_creds.cell_router_identity(cell)))
+
+
+def generate_both(base: Path) -> tuple[Path, Path]:
+    """The site's credentials for CELL and OTHER_CELL, then CELL's machine's with its router password."""
+    site_out, cell_out = base / "site", base / "cell"
+    proc = generate("site", site_out, {"HRC_CELLS": f"{CELL},{OTHER_CELL}"})
+    assert proc.returncode == 0, proc.stderr
+    proc = generate("cell", cell_out, {"HRC_CELL": CELL, "HRC_SITE_ZENOH": f"tcp/{SITE_ADDR}:{ROUTER_PORT}",
+                                       "HRC_CELL_ROUTER_PASSWORD": cell_router_password(site_out)})
+    assert proc.returncode == 0, proc.stderr
+    return site_out, cell_out
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory) -> tuple[Path, Path]:
+    return generate_both(tmp_path_factory.mktemp("credentials"))
+
 
 def zenoh_config_file(path: Path):
     import zenoh
@@ -551,170 +578,152 @@ def zenoh_config_file(path: Path):
     return zenoh.Config.from_file(str(path))  # unknown or misspelt keys are errors
 
 
-def render_cell_router(tmp_path: Path, shell: str = "sh", cell: str = CELL,
-                       site_endpoint: str = f"tcp/{SITE_ADDR}:7447") -> tuple[subprocess.CompletedProcess, Path]:
-    """Runs the cell router's entrypoint script with `echo` as zenohd: (the process, the rendered file)."""
-    rendered = tmp_path / "cell-router.json5"
-    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HRC_CELL": cell, "HRC_SITE_ZENOH": site_endpoint,
-           "HRC_ZENOH_TEMPLATE": str(CELL_ROUTER_TEMPLATE), "HRC_ZENOH_RENDERED": str(rendered), "ZENOHD": "echo"}
-    argv = shell.split() + [str(CELL_ROUTER_SCRIPT), "--extra-arg"]
-    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=30)
-    return proc, rendered
+def router_file(out: Path) -> Path:
+    return out / "router" / "router.json5"
 
 
-@pytest.fixture(scope="module")
-def cell_router_file(tmp_path_factory) -> Path:
-    """The cell router configuration as the container renders it."""
-    proc, rendered = render_cell_router(tmp_path_factory.mktemp("cell-router"))
-    assert proc.returncode == 0, proc.stderr
-    return rendered
+def dictionary_names(out: Path) -> list[str]:
+    return sorted(line.split(":")[0] for line in (out / "router" / access.DICTIONARY).read_text().splitlines())
 
 
-def shells() -> list[str]:
-    found = ["sh"]
-    if shutil.which("busybox"):  # what the eclipse/zenoh image (alpine) runs the script with
-        found.append("busybox sh")
-    return found
-
-
-def test_site_router_config_parses_with_multicast_scouting_off():
-    cfg = zenoh_config_file(SITE_ROUTER)
+def test_site_router_config_is_generated_from_the_access_table(generated):
+    site_out, _ = generated
+    cfg = zenoh_config_file(router_file(site_out))
     assert json.loads(cfg.get_json("mode")) == "router"
-    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/[::]:7447"]
+    assert json.loads(cfg.get_json("listen/endpoints")) == [site_creds.ROUTER_LISTEN]
     assert json.loads(cfg.get_json("connect/endpoints")) == []
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     assert json.loads(cfg.get_json("scouting/gossip/enabled")) is False
-    acl = json.loads(cfg.get_json("access_control"))
-    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file")) == f"{site_creds.ROUTER_DIR}/{access.DICTIONARY}"
+    raw = json.loads(router_file(site_out).read_text())
+    cell_side = [i for i in access.identities(ROSTER) if i not in SITE_SERVICES]
+    links = {site_creds.cell_router_identity(c): ({"usernames": [site_creds.cell_router_identity(c)]},
+                                                   access.link_grants(ROSTER, c, cell_side)) for c in (CELL, OTHER_CELL)}
+    assert raw["access_control"] == access.acl_config(ROSTER, links)
+    assert raw["access_control"]["default_permission"] == "deny"
+    # What a cell router may carry (data, queries, replies, tokens) names its own cell only;
+    # only declarations, which carry nothing, may be wider.
+    declarations = {m for m, _ in access.VERB_MESSAGES[access.ROUTE]}
+    for rule in raw["access_control"]["rules"]:
+        if rule["id"].startswith(site_creds.cell_router_identity(CELL) + "/") and not set(rule["messages"]) <= declarations:
+            assert all(k.startswith(f"hrc/{CELL}/") for k in rule["key_exprs"]), rule
+    assert dictionary_names(site_out) == sorted([*SITE_SERVICES, access.OPERATOR, *(
+        site_creds.cell_router_identity(c) for c in (CELL, OTHER_CELL))])
 
 
-@pytest.mark.parametrize("shell", shells())
-def test_cell_router_template_renders_into_a_valid_config(tmp_path, shell):
-    proc, rendered = render_cell_router(tmp_path, shell)
-    assert proc.returncode == 0, proc.stderr
-    # zenohd is run on the rendered file, with the container's extra arguments.
-    assert proc.stdout.split() == ["-c", str(rendered), "--extra-arg"]
-    assert proc.stderr.count("\n") == 1 and CELL in proc.stderr
-    assert not re.search(r"\$\{[A-Za-z_][A-Za-z0-9_]*\}", rendered.read_text()), "a placeholder was left"
-    cfg = zenoh_config_file(rendered)
-    assert json.loads(cfg.get_json("mode")) == "router"
-    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/[::]:7447"]
+def test_cell_router_config_is_generated_from_the_access_table(generated):
+    site_out, cell_out = generated
+    cfg = zenoh_config_file(router_file(cell_out))
+    assert json.loads(cfg.get_json("listen/endpoints")) == [site_creds.ROUTER_LISTEN]
     connect = json.loads(cfg.get_json("connect"))
-    assert connect["endpoints"] == [f"tcp/{SITE_ADDR}:7447"]
+    assert connect["endpoints"] == [f"tcp/{SITE_ADDR}:{ROUTER_PORT}"]
     # A router that never gives up on the site router (the cell runs on meanwhile).
     assert connect["timeout_ms"] == -1 and connect["exit_on_failure"] is False
     assert connect["retry"]["period_max_ms"] <= 10000
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
-    assert json.loads(cfg.get_json("scouting/gossip/enabled")) is False
-    acl = json.loads(cfg.get_json("access_control"))
-    assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    rules = {r["id"]: r for r in acl["rules"]}
-    policies = {p["id"]: p for p in acl["policies"]}
-    # The cell's services: their own cell's keys only.
-    assert policies["cell"]["rules"] == ["own-cell"]
-    assert rules["own-cell"]["key_exprs"] == [f"hrc/{CELL}/**"] and rules["own-cell"]["permission"] == "allow"
-    # Everything else (LAN clients and the site link): no result publication.
-    assert set(policies["edge"]["rules"]) == {"everything", "no-result-publishing"}
-    deny = rules["no-result-publishing"]
-    assert deny["permission"] == "deny" and deny["flows"] == ["ingress"]
-    assert set(deny["messages"]) == {"put", "delete"} and deny["key_exprs"] == ["hrc/*/results/**"]
+    usrpwd = json.loads(router_file(cell_out).read_text())["transport"]["auth"]["usrpwd"]
+    assert usrpwd == {"dictionary_file": f"{site_creds.ROUTER_DIR}/{access.DICTIONARY}",
+                      "user": site_creds.cell_router_identity(CELL), "password": cell_router_password(site_out)}
+    raw = json.loads(router_file(cell_out).read_text())
+    links = {"site-router": ({"zids": [site_creds.SITE_ROUTER_ZID]},
+                             access.link_grants(ROSTER, CELL, [*SITE_SERVICES, access.OPERATOR]))}
+    assert raw["access_control"] == access.acl_config(ROSTER, links)
+    assert dictionary_names(cell_out) == sorted(i for i in access.identities(ROSTER) if i not in SITE_SERVICES)
+    # The site router is known to the cell router by its id.
+    assert json.loads(zenoh_config_file(router_file(site_out)).get_json("id")) == site_creds.SITE_ROUTER_ZID
 
 
-def test_raw_cell_router_template_is_refused_by_zenoh():
-    import zenoh
+def test_credentials_are_private_and_kept_on_the_next_start(tmp_path):
+    site_out, cell_out = generate_both(tmp_path)
+    files = sorted(p for p in tmp_path.rglob("*") if p.is_file() and "data" not in p.parts)
+    before = {p: p.read_bytes() for p in files}
+    assert all(p.stat().st_mode & 0o777 == 0o600 for p in files)
+    site_out, cell_out = generate_both(tmp_path)
+    assert {p: p.read_bytes() for p in files} == before
+    # Each service's volume holds its own password only.
+    for out in (site_out, cell_out):
+        for home in out.iterdir():
+            if home.name not in ("router", site_creds.CELLS_VOLUME, "data"):
+                assert [p.name for p in home.rglob("*") if p.is_file()] == [home.name]
 
-    # Run without its entrypoint, the template fails to load instead of running unconfigured.
-    with pytest.raises(zenoh.ZError):
-        zenoh.Config.from_file(str(CELL_ROUTER_TEMPLATE))
 
-
-@pytest.mark.parametrize("cell_id, endpoint, variable", [
-    ("", "tcp/192.0.2.10:7447", "HRC_CELL"),
-    ('cell"7', "tcp/192.0.2.10:7447", "HRC_CELL"),
-    ("cell 7", "tcp/192.0.2.10:7447", "HRC_CELL"),
-    ("cell7\nx", "tcp/192.0.2.10:7447", "HRC_CELL"),
-    ("c" * 65, "tcp/192.0.2.10:7447", "HRC_CELL"),
-    ("cell7", "", "HRC_SITE_ZENOH"),
-    ("cell7", "192.0.2.10:7447", "HRC_SITE_ZENOH"),
-    ("cell7", "udp/192.0.2.10:7447", "HRC_SITE_ZENOH"),
-    ("cell7", "tcp/192.0.2.10", "HRC_SITE_ZENOH"),
-    ("cell7", 'tcp/a"],x:["b:7447', "HRC_SITE_ZENOH"),
-    ("cell7", "tcp/a|b:7447", "HRC_SITE_ZENOH"),
+@pytest.mark.parametrize("env, variable", [
+    ({"HRC_CELL": "cell 7"}, "HRC_CELL"),
+    ({"HRC_CELL": 'cell"7'}, "HRC_CELL"),
+    ({"HRC_CELL": "c" * 65}, "HRC_CELL"),
+    ({"HRC_SITE_ZENOH": ""}, "HRC_SITE_ZENOH"),
+    ({"HRC_SITE_ZENOH": "192.0.2.10:7447"}, "HRC_SITE_ZENOH"),
+    ({"HRC_SITE_ZENOH": "udp/192.0.2.10:7447"}, "HRC_SITE_ZENOH"),
+    ({"HRC_SITE_ZENOH": 'tcp/a"],x:["b:7447'}, "HRC_SITE_ZENOH"),
+    ({"HRC_CELL_ROUTER_PASSWORD": " "}, "HRC_CELL_ROUTER_PASSWORD"),
 ])
-def test_cell_router_script_refuses_bad_values(tmp_path, cell_id, endpoint, variable):
-    proc, rendered = render_cell_router(tmp_path, cell=cell_id, site_endpoint=endpoint)
+def test_cell_credentials_refuse_bad_values(tmp_path, env, variable):
+    good = {"HRC_CELL": CELL, "HRC_SITE_ZENOH": f"tcp/{SITE_ADDR}:7447", "HRC_CELL_ROUTER_PASSWORD": "x"}
+    proc = generate("cell", tmp_path, {**good, **env})
     assert proc.returncode == 2
-    assert proc.stdout == "", "zenohd must not be started"
-    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(f"cell-router: {variable}")
-    assert not rendered.exists()
-
-
-def test_cell_router_container_runs_the_script_on_the_template(cell):
-    router = cell["services"]["cell-router"]
-    shell, script = router["entrypoint"]
-    assert shell == "/bin/sh"
-    volumes = mounts(router)
-    assert Path(volumes[script]["source"]) == CELL_ROUTER_SCRIPT and volumes[script].get("read_only")
-    text = CELL_ROUTER_SCRIPT.read_text()
-    template_target = re.search(r'HRC_ZENOH_TEMPLATE:-([^}"]+)\}', text).group(1)
-    assert Path(volumes[template_target]["source"]) == CELL_ROUTER_TEMPLATE and volumes[template_target].get("read_only")
-    assert re.search(r'ZENOHD:-/zenohd\}', text), "the eclipse/zenoh image has zenohd at /zenohd"
-    assert not router.get("command"), "zenohd's arguments come from the script"
-
-
-def test_site_router_runs_the_mounted_config(site):
-    router = site["services"]["site-router"]
-    flag, path = router["command"]
-    assert flag == "-c"
-    assert Path(mounts(router)[path]["source"]) == SITE_ROUTER and mounts(router)[path].get("read_only")
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(f"credentials: {variable}"), proc.stderr
+    assert not (tmp_path / "router" / "router.json5").exists()
 
 
 @pytest.mark.parametrize("which", ["site", "cell"])
-def test_acl_interfaces_are_the_router_networks(site, cell, cell_router_file, which):
-    project, router, config = (site, "site-router", SITE_ROUTER) if which == "site" else (cell, "cell-router", cell_router_file)
-    acl = json.loads(zenoh_config_file(config).get_json("access_control"))
-    subjects = {s["id"]: s for s in acl["subjects"]}
-    trusted = "site-services" if which == "site" else "cell-services"
-    nets = project["services"][router]["networks"]
-    assert set(subjects) == {trusted, "edge"}
-    assert subjects[trusted]["interfaces"] == [nets["stack"]["interface_name"]]
-    assert subjects["edge"]["interfaces"] == [nets["edge"]["interface_name"]]
-    for name, svc in project["services"].items():
-        if name != router:
-            assert list(svc["networks"]) == ["stack"], f"{name} must be on the stack network only"
-    # Published ports and outgoing links use the gateway network: the highest gw_priority,
-    # and on engines without gw_priority the first network name in lexical order.
-    assert (nets["edge"] or {}).get("gw_priority", 0) > (nets["stack"] or {}).get("gw_priority", 0)
-    assert project["networks"]["edge"]["name"] < project["networks"]["stack"]["name"]
+def test_credentials_container_fills_each_containers_own_volume(site, site_cell, cell, which):
+    project, router = (site, "site-router") if which == "site" else (cell, "cell-router")
+    init = project["services"]["credentials"]
+    assert init["command"] == ["python", "/opt/site/credentials.py", which, "--out", "/secrets"]
+    assert init["user"] == "0:0" and init["network_mode"] == "none" and init["restart"] == "no"
+    script = mounts(init)["/opt/site/credentials.py"]
+    assert Path(script["source"]) == CREDENTIALS and script.get("read_only")
+    filled = {v["source"]: v["target"] for v in init["volumes"] if v["type"] == "volume"}
+    # The router runs the generated configuration, from its own volume, after `credentials`.
+    svc = project["services"][router]
+    assert svc["command"] == ["-c", f"{site_creds.ROUTER_DIR}/router.json5"]
+    assert filled["credentials-router"] == "/secrets/router"
+    assert mounts(svc)[site_creds.ROUTER_DIR] == {**mounts(svc)[site_creds.ROUTER_DIR], "source": "credentials-router",
+                                                  "read_only": True}
+    assert svc["depends_on"]["credentials"]["condition"] == "service_completed_successfully"
+    services = {n: s for n, s in (site_cell if which == "site" else cell)["services"].items() if n in SERVICES}
+    for name, s in services.items():
+        identity = bus_name(name, s)
+        assert s["environment"]["HRC_ZENOH_USER"] == identity
+        assert s["environment"]["HRC_CREDENTIALS_DIR"] == site_creds.SERVICE_DIR
+        volume = mounts(s)[site_creds.SERVICE_DIR]
+        assert volume.get("read_only"), name
+        # By the volume's name: the site-cell projects mount the site project's named volumes.
+        apps = site_cell if which == "site" else cell
+        by_name = {project["volumes"][k]["name"]: target for k, target in filled.items()}
+        assert by_name[apps["volumes"][volume["source"]]["name"]] == f"/secrets/{identity}", name
 
 
-def test_tls_examples_in_readme_are_valid_zenoh_configuration(tmp_path):
-    """The README's mTLS snippets parse, and merge into the shipped router files."""
+def test_no_interface_rules_and_nothing_newer_than_engine_24_and_compose_2_20(site, site_cell, cell):
+    for project, path in ((site, SITE_FILE), (site_cell, SITE_CELL_FILE), (cell, CELL_FILE)):
+        assert newer_features(project, path.read_text()) == [], path.name
+        assert "interface_name" not in path.read_text(), path.name
+        for name, svc in project["services"].items():
+            assert list(svc.get("networks") or {}) in ([], ["stack"]), f"{name}: one network is enough"
+
+
+def test_tls_examples_in_readme_are_valid_zenoh_configuration(generated):
+    """The README's TLS snippets parse, and merge into the generated router files."""
     import zenoh
 
     blocks = dict(re.findall(r"<!-- zenoh-config: ([a-z-]+) -->\s*```json5\n(.*?)```", README.read_text(), re.S))
     assert set(blocks) == {"site-tls", "cell-tls"}, "README.md lost its TLS snippets"
-    proc, cell_tls_file = render_cell_router(tmp_path, site_endpoint="tls/site.example.org:7447")
-    assert proc.returncode == 0, proc.stderr
     defaults = zenoh.Config()
-    for name, base in (("site-tls", SITE_ROUTER), ("cell-tls", cell_tls_file)):
+    for name, out in zip(("site-tls", "cell-tls"), generated):
         fragment = zenoh.Config.from_json5(blocks[name])  # unknown or misspelt keys are errors here too
-        merged = zenoh_config_file(base)
-        changed = [key for key in ("listen/endpoints", "transport/link/tls", "access_control/subjects")
+        merged = zenoh_config_file(router_file(out))
+        changed = [key for key in ("listen/endpoints", "transport/link/tls")
                    if fragment.get_json(key) != defaults.get_json(key)]
         assert "transport/link/tls" in changed, name
         for key in changed:
             merged.insert_json5(key, fragment.get_json(key))
         tls = json.loads(merged.get_json("transport/link/tls"))
-        assert tls["enable_mtls"] is True and tls["root_ca_certificate"], name
-        side = "listen" if name == "site-tls" else "connect"
-        assert tls[f"{side}_private_key"] and tls[f"{side}_certificate"], name
-        endpoints = json.loads(merged.get_json(f"{side}/endpoints"))
-        assert any(e.startswith("tls/") for e in endpoints), f"{name}: no tls/ endpoint in {endpoints}"
+        assert tls["root_ca_certificate"], name
         if name == "site-tls":
-            subjects = {s["id"]: s for s in json.loads(merged.get_json("access_control/subjects"))}
-            assert subjects["edge"]["cert_common_names"], "cell routers must be told apart by certificate"
-            assert subjects["edge"]["interfaces"] == ["edge0"] and subjects["site-services"]["interfaces"] == ["stack0"]
+            assert tls["listen_private_key"] and tls["listen_certificate"]
+            assert any(e.startswith("tls/") for e in json.loads(merged.get_json("listen/endpoints")))
+        # Authentication stays the generated usrpwd: TLS only adds encryption.
+        assert json.loads(merged.get_json("transport/auth/usrpwd/dictionary_file")), name
 
 
 # -- live: two routers, real processes -----------------------------------------------------------------
@@ -731,11 +740,6 @@ print("ready", session.zid(), flush=True)
 sys.stdin.read()
 session.close()
 """
-
-SITE_ROUTER_ID, CELL_ROUTER_ID = "a5170001", "ce110001"
-CELL_CLIENT_IDS = ("ce110a01", "ce110a02")     # the cell's services
-SITE_CLIENT_IDS = ("a5170a01", "a5170a02")     # the site's services
-CELL_LAN_ID, SITE_LAN_ID = "ed9e0001", "ed9e0002"  # other clients: on a cell's LAN, on the site LAN
 
 
 def free_port() -> int:
@@ -788,27 +792,22 @@ class RouterProcess:
 
 
 class Topology:
-    """deploy/site's two routers on loopback, each with two service-like clients and one
-    other client, subscribers recording what arrives."""
+    """deploy/site's two routers on loopback, run on the configurations and passwords
+    credentials.py generated (listeners, the site endpoint and the dictionaries' paths moved
+    to this machine); clients authenticate like the services (services.runtime.bus.zenoh_config)."""
 
     def __init__(self, tmp_path: Path):
-        proc, rendered = render_cell_router(tmp_path)
-        assert proc.returncode == 0, proc.stderr
+        self.site_out, self.cell_out = generate_both(tmp_path)
         self.site_port, self.cell_port = free_port(), free_port()
-        site_acl = json.loads(zenoh_config_file(SITE_ROUTER).get_json("access_control"))
-        cell_acl = json.loads(zenoh_config_file(rendered).get_json("access_control"))
-        # Interfaces become Zenoh ids: every link here is on loopback.
-        by_zid = {"site-services": list(SITE_CLIENT_IDS), "cell-services": list(CELL_CLIENT_IDS)}
-        for acl, edge in ((site_acl, [CELL_ROUTER_ID, SITE_LAN_ID]), (cell_acl, [SITE_ROUTER_ID, CELL_LAN_ID])):
-            for subject in acl["subjects"]:
-                subject.pop("interfaces")
-                subject["zids"] = edge if subject["id"] == "edge" else by_zid[subject["id"]]
-        self.site_router = RouterProcess(SITE_ROUTER, [
-            ("id", SITE_ROUTER_ID), ("listen/endpoints", [f"tcp/127.0.0.1:{self.site_port}"]),
-            ("access_control", site_acl)], tmp_path / "site-router.log")
-        self.cell_router = RouterProcess(rendered, [
-            ("id", CELL_ROUTER_ID), ("listen/endpoints", [f"tcp/127.0.0.1:{self.cell_port}"]),
-            ("connect/endpoints", [f"tcp/127.0.0.1:{self.site_port}"]), ("access_control", cell_acl)],
+
+        def moved(out: Path, port: int) -> list[tuple[str, Any]]:
+            return [("listen/endpoints", [f"tcp/127.0.0.1:{port}"]),
+                    ("transport/auth/usrpwd/dictionary_file", str(out / "router" / access.DICTIONARY))]
+
+        self.site_router = RouterProcess(router_file(self.site_out), moved(self.site_out, self.site_port),
+                                         tmp_path / "site-router.log")
+        self.cell_router = RouterProcess(router_file(self.cell_out), [
+            *moved(self.cell_out, self.cell_port), ("connect/endpoints", [f"tcp/127.0.0.1:{self.site_port}"])],
             tmp_path / "cell-router.log")
         self.sessions: list = []
         self.entities: list = []
@@ -817,19 +816,25 @@ class Topology:
     def start(self) -> None:
         self.site_router.start()
         self.cell_router.start()
-        self.cell_a, self.cell_b = (self.client(self.cell_port, z) for z in CELL_CLIENT_IDS)
-        self.site_a, self.site_b = (self.client(self.site_port, z) for z in SITE_CLIENT_IDS)
-        self.cell_lan = self.client(self.cell_port, CELL_LAN_ID)
-        self.site_lan = self.client(self.site_port, SITE_LAN_ID)
 
-    def client(self, port: int, zid: str):
+    def password(self, identity: str, machine: str) -> str:
+        """`identity`'s password as the site's or the cell's credentials container made it."""
+        out = self.site_out if machine == "site" else self.cell_out
+        for home in (out / identity, out / site_creds.CELLS_VOLUME):
+            if found := access.read_secret(access.password_file(home, identity)):
+                return found
+        raise KeyError(identity)
+
+    def client(self, at: str, identity: str | None, password: str | None = None):
+        """A session on the site or the cell router as `identity` (None: no credentials)."""
         import zenoh
 
         from services.runtime.bus import zenoh_config
 
-        cfg = zenoh_config(RuntimeConfig(cell=CELL, zenoh_mode="client", zenoh_connect=f"tcp/127.0.0.1:{port}"))
-        cfg.insert_json5("id", json.dumps(zid))
-        session = zenoh.open(cfg)
+        port = self.site_port if at == "site" else self.cell_port
+        cfg = RuntimeConfig(cell=CELL, zenoh_mode="client", zenoh_connect=f"tcp/127.0.0.1:{port}",
+                            zenoh_password=(password or self.password(identity, at)) if identity else "")
+        session = zenoh.open(zenoh_config(cfg, identity or ""))
         self.sessions.append(session)
         return session
 
@@ -880,108 +885,116 @@ def alive(session, key: str) -> list[str]:
     return sorted(str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=2.0) if r.ok is not None)
 
 
-def test_messages_queries_and_liveliness_cross_the_two_routers(topology):
+HMI = access.hmi_identity("human_right_arm")
+RESULTS = f"hrc/{CELL}/results/stored"
+
+
+def test_the_services_work_across_the_cell_router_and_the_site_router(topology):
     t = topology
-    at_site = t.record(t.site_a, "site", f"hrc/{CELL}/**")
-    at_cell = t.record(t.cell_b, "cell", f"hrc/{CELL}/**")
-    # A cell service's result reaches the site's statistics, through both routers.
-    assert flows(t.cell_a, f"hrc/{CELL}/results/stored", at_site)
-    # The site (API, planner) reaches the cell's services.
-    assert flows(t.site_b, f"hrc/{CELL}/dispatcher/probe", at_cell)
-    # A query from the site (API -> dispatcher) is answered by the cell.
-    t.keep(t.cell_b.declare_queryable(f"hrc/{CELL}/dispatcher/command", lambda q: q.reply(q.key_expr, b'{"status": "running"}')))
-    assert eventually(lambda: replies(t.site_a, f"hrc/{CELL}/dispatcher/command"), timeout=5) == ['{"status": "running"}']
+    task_manager, dispatcher, cell_operator = (t.client("cell", i) for i in ("task_manager", "dispatcher", "operator"))
+    statistics, api, planner = (t.client("site", i) for i in ("statistics", "api", "planner"))
+    # The task manager's stored result reaches the site's statistics, through both routers.
+    at_statistics = t.record(statistics, "statistics", "hrc/*/results/stored")
+    assert flows(task_manager, RESULTS, at_statistics)
+    # The dispatcher's plan events reach the site's planner.
+    at_planner = t.record(planner, "planner", "hrc/*/plan/*/event")
+    assert flows(dispatcher, f"hrc/{CELL}/plan/r1/event", at_planner)
+    # The site's statistics reach an operator's tool on the cell's LAN.
+    at_operator = t.record(cell_operator, "operator", "hrc/*/statistics/updated")
+    assert flows(statistics, f"hrc/{CELL}/statistics/updated", at_operator)
+    # The API's query is answered by the cell's dispatcher.
+    t.keep(dispatcher.declare_queryable(f"hrc/{CELL}/dispatcher/command", lambda q: q.reply(q.key_expr, b'{"status": "running"}')))
+    assert eventually(lambda: replies(api, f"hrc/{CELL}/dispatcher/command"), timeout=5) == ['{"status": "running"}']
     # `hrc status` at the site sees the cell's services.
-    t.keep(t.cell_a.liveliness().declare_token(f"hrc/{CELL}/alive/dispatcher"))
-    assert eventually(lambda: alive(t.site_a, f"hrc/{CELL}/alive/*"), timeout=5) == [f"hrc/{CELL}/alive/dispatcher"]
+    t.keep(dispatcher.liveliness().declare_token(f"hrc/{CELL}/alive/dispatcher"))
+    assert eventually(lambda: alive(api, f"hrc/{CELL}/alive/*"), timeout=5) == [f"hrc/{CELL}/alive/dispatcher"]
 
 
-def test_cell_router_acl(topology):
+@pytest.mark.parametrize("at, identity, password", [
+    ("site", None, None), ("cell", None, None),                      # no credentials
+    ("site", "api", "wrong"), ("cell", "dispatcher", "wrong"),       # a wrong password
+    ("site", "dispatcher", None), ("cell", "api", None),             # an identity of the other machine
+    ("site", "cell-router-nocell", "x"),                             # a cell the site does not know
+])
+def test_without_valid_credentials_a_client_cannot_connect(topology, at, identity, password):
+    import zenoh
+
+    if identity and password is None:  # the right password, for the wrong router
+        password = topology.password(identity, "cell" if at == "site" else "site")
+    with pytest.raises(zenoh.ZError):
+        topology.client(at, identity, password)
+
+
+def test_only_the_task_manager_publishes_results(topology):
     t = topology
-    at_cell = t.record(t.cell_b, "cell", f"hrc/{CELL}/**")
-    at_site = t.record(t.site_a, "site", "hrc/**")
-    assert flows(t.site_b, f"hrc/{CELL}/plan/r1/event", at_cell)
-    assert flows(t.cell_lan, f"hrc/{CELL}/hmi/event", at_cell)
-    assert flows(t.cell_a, f"hrc/{CELL}/results/stored", at_site)
-    # Results published from outside the cell network (the site, a client on the cell's
-    # LAN) never reach the cell; the next, allowed message on the same link does, so the
-    # refused ones are not merely late.
-    at_cell.clear()
-    t.site_b.put(f"hrc/{CELL}/results/forged-by-site", b"{}")
-    t.site_b.delete(f"hrc/{CELL}/results/stored")
-    t.site_b.put(f"hrc/{CELL}/plan/r1/event", b"{}")
-    t.cell_lan.put(f"hrc/{CELL}/results/forged-on-lan", b"{}")
-    t.cell_lan.put(f"hrc/{CELL}/hmi/event", b"{}")
-    assert eventually(lambda: {f"hrc/{CELL}/plan/r1/event", f"hrc/{CELL}/hmi/event"} <= set(at_cell))
-    assert sorted(at_cell) == sorted([f"hrc/{CELL}/plan/r1/event", f"hrc/{CELL}/hmi/event"])
-    # The cell's services may use their own cell's keys only: another cell's result (or
-    # any other key) they publish goes nowhere, and they cannot watch another cell.
-    other_cell = t.record(t.cell_b, "other cell", "hrc/cell8/**")
-    everything = t.record(t.cell_b, "everything", "hrc/**")
-    # once the wide subscription is known to the routers (a message reached it) ...
-    assert flows(t.site_b, f"hrc/{CELL}/plan/r2/event", everything)
-    t.site_b.put("hrc/cell8/results/stored", b"{}")
-    assert flows(t.site_b, f"hrc/{CELL}/plan/r3/event", at_cell)
-    # ... another cell's key still reaches neither it nor the narrow one
-    assert other_cell == []
-    assert all(k.startswith(f"hrc/{CELL}/") for k in everything)
-    at_site.clear()
-    t.cell_a.put("hrc/cell8/results/stored", b"{}")
-    t.cell_a.put("hrc/cell8/task/ur5/request", b"{}")
-    t.cell_a.put(f"hrc/{CELL}/results/stored", b"{}")
-    assert eventually(lambda: f"hrc/{CELL}/results/stored" in at_site)
-    assert at_site == [f"hrc/{CELL}/results/stored"]
+    at_statistics = t.record(t.client("site", "statistics"), "statistics", "hrc/*/results/stored")
+    at_dispatcher = t.record(t.client("cell", "dispatcher"), "dispatcher", "hrc/*/results/stored")
+    task_manager = t.client("cell", "task_manager")
+    assert flows(task_manager, RESULTS, at_statistics) and eventually(lambda: RESULTS in at_dispatcher)
+    at_statistics.clear(), at_dispatcher.clear()
+    forgers = [t.client("cell", i) for i in ("dispatcher", "executor", HMI, "operator")]
+    forgers += [t.client("site", i) for i in ("api", "planner", "operator")]
+    for forger in forgers:
+        forger.put(f"hrc/{CELL}/results/forged", b"{}")
+        forger.put(RESULTS, b"forged")
+    # The next, allowed message arrives: the refused ones are not merely late.
+    task_manager.put(f"hrc/{CELL}/results/stored", b"ok")
+    assert eventually(lambda: at_statistics and at_dispatcher)
+    time.sleep(0.5)
+    assert at_statistics == [RESULTS] and at_dispatcher == [RESULTS]
 
 
-def test_site_router_acl(topology):
+def test_a_cell_router_cannot_speak_for_another_cell(topology):
     t = topology
-    # The site's planner answers; an impostor on the cell side (a cell service, or a LAN
-    # client of the site router) cannot serve planner or statistics queries, nor claim to
-    # be a site service.
-    t.keep(t.site_b.declare_queryable(f"hrc/{CELL}/planner/solve", lambda q: q.reply(q.key_expr, b'"site planner"')))
-    t.keep(t.cell_a.declare_queryable(f"hrc/{CELL}/planner/solve", lambda q: q.reply(q.key_expr, b'"impostor in the cell"')))
-    t.keep(t.site_lan.declare_queryable(f"hrc/{CELL}/statistics/recompute", lambda q: q.reply(q.key_expr, b'"impostor on the LAN"')))
-    t.keep(t.cell_a.liveliness().declare_token(f"hrc/{CELL}/alive/planner"))
-    t.keep(t.cell_a.liveliness().declare_token(f"hrc/{CELL}/alive/task_manager"))
-    t.keep(t.site_b.liveliness().declare_token(f"hrc/{CELL}/alive/statistics"))
-    at_site = t.record(t.site_a, "site", "hrc/**")
-    assert flows(t.cell_a, f"hrc/{CELL}/results/stored", at_site)
-    assert eventually(lambda: len(alive(t.site_a, f"hrc/{CELL}/alive/*")) >= 2, timeout=5)
-    assert replies(t.site_a, f"hrc/{CELL}/planner/solve") == ['"site planner"']
-    assert replies(t.site_a, f"hrc/{CELL}/statistics/recompute") == []
-    assert alive(t.site_a, f"hrc/{CELL}/alive/*") == [f"hrc/{CELL}/alive/statistics", f"hrc/{CELL}/alive/task_manager"]
-    # Nor publish what the statistics service publishes.
-    at_site.clear()
-    t.cell_a.put(f"hrc/{CELL}/statistics/updated", b"{}")
-    t.site_lan.put(f"hrc/{CELL}/statistics/updated", b"{}")
-    t.site_lan.put(f"hrc/{CELL}/plan/r1/event", b"{}")
-    t.cell_a.put(f"hrc/{CELL}/results/stored", b"{}")
-    assert eventually(lambda: {f"hrc/{CELL}/plan/r1/event", f"hrc/{CELL}/results/stored"} <= set(at_site))
-    assert sorted(at_site) == sorted([f"hrc/{CELL}/plan/r1/event", f"hrc/{CELL}/results/stored"])
+    at_statistics = t.record(t.client("site", "statistics"), "statistics", "hrc/*/results/stored")
+    other_cell = site_creds.cell_router_identity(OTHER_CELL)
+    at_other_cell = t.record(t.client("site", other_cell), "other cell", f"hrc/{OTHER_CELL}/results/stored")
+    # Through the real cell router: its task manager's result for another cell stops at the site.
+    task_manager = t.client("cell", "task_manager")
+    assert flows(task_manager, RESULTS, at_statistics)
+    at_statistics.clear()
+    task_manager.put(f"hrc/{OTHER_CELL}/results/stored", b"forged")
+    # A host on the site LAN holding this cell router's credentials gets no further.
+    impostor = t.client("site", site_creds.cell_router_identity(CELL))
+    impostor.put(f"hrc/{OTHER_CELL}/results/stored", b"forged")
+    # Nor may it serve or claim what the site's services own.
+    planner = t.client("site", "planner")
+    t.keep(planner.declare_queryable(f"hrc/{CELL}/planner/solve", lambda q: q.reply(q.key_expr, b'"site planner"')))
+    t.keep(impostor.declare_queryable(f"hrc/{CELL}/planner/solve", lambda q: q.reply(q.key_expr, b'"impostor"')))
+    t.keep(impostor.liveliness().declare_token(f"hrc/{CELL}/alive/planner"))
+    t.keep(impostor.liveliness().declare_token(f"hrc/{OTHER_CELL}/alive/task_manager"))
+    task_manager.put(RESULTS, b"ok")
+    assert eventually(lambda: at_statistics)
+    time.sleep(0.5)
+    assert at_statistics == [RESULTS] and at_other_cell == []
+    api = t.client("site", "api")
+    assert replies(api, f"hrc/{CELL}/planner/solve") == ['"site planner"']
+    assert alive(api, f"hrc/{CELL}/alive/*") == [] and alive(api, f"hrc/{OTHER_CELL}/alive/*") == []
 
 
 @pytest.mark.parametrize("how", ["crash", "graceful"])
 def test_site_link_loss_and_recovery(topology, how):
     t = topology
-    at_site = t.record(t.site_a, "site", f"hrc/{CELL}/**")
-    at_cell = t.record(t.cell_b, "cell", f"hrc/{CELL}/**")
-    t.keep(t.cell_a.liveliness().declare_token(f"hrc/{CELL}/alive/task_manager"))
-    assert flows(t.cell_a, f"hrc/{CELL}/results/stored", at_site)
-    assert flows(t.site_b, f"hrc/{CELL}/dispatcher/probe", at_cell)
+    task_manager, dispatcher = t.client("cell", "task_manager"), t.client("cell", "dispatcher")
+    statistics, api = t.client("site", "statistics"), t.client("site", "api")
+    at_site = t.record(statistics, "site", "hrc/*/results/stored")
+    at_cell = t.record(task_manager, "cell", "hrc/*/task/*/request")
+    at_operator = t.record(t.client("cell", "operator"), "operator", "hrc/*/statistics/updated")
+    t.keep(task_manager.liveliness().declare_token(f"hrc/{CELL}/alive/task_manager"))
+    assert flows(task_manager, RESULTS, at_site)
+    assert flows(statistics, f"hrc/{CELL}/statistics/updated", at_operator)
 
     t.site_router.kill() if how == "crash" else t.site_router.stop()
     # The cell runs on: its loop's messages go through its own router only.
-    at_cell.clear()
-    assert flows(t.cell_a, f"hrc/{CELL}/task/ur5/request", at_cell, timeout=5)
-    assert flows(t.cell_b, f"hrc/{CELL}/task/ur5/feedback", at_cell, timeout=5)
+    assert flows(dispatcher, f"hrc/{CELL}/task/ur5/request", at_cell, timeout=5)
 
     t.site_router.start()
     started = time.monotonic()
     # Nothing is touched but the restarted router: the cell router and the site's clients
     # reconnect by themselves, and their declarations are restored.
     at_site.clear()
-    at_cell.clear()
-    assert flows(t.cell_a, f"hrc/{CELL}/results/stored", at_site, timeout=15), "cell -> site did not resume"
-    assert flows(t.site_b, f"hrc/{CELL}/dispatcher/probe", at_cell, timeout=15), "site -> cell did not resume"
-    assert eventually(lambda: alive(t.site_a, f"hrc/{CELL}/alive/*"), timeout=10) == [f"hrc/{CELL}/alive/task_manager"]
+    at_operator.clear()
+    assert flows(task_manager, RESULTS, at_site, timeout=15), "cell -> site did not resume"
+    assert flows(statistics, f"hrc/{CELL}/statistics/updated", at_operator, timeout=15), "site -> cell did not resume"
+    assert eventually(lambda: alive(api, f"hrc/{CELL}/alive/*"), timeout=10) == [f"hrc/{CELL}/alive/task_manager"]
     print(f"site router {how}: messages flowed again {time.monotonic() - started:.1f} s after its restart")
