@@ -92,7 +92,7 @@ def cell(out: Path, cfg: RuntimeConfig, site_endpoint: str, router_password: str
     config["connect"] = {"endpoints": [site_endpoint], "timeout_ms": -1, "exit_on_failure": False,
                          "retry": {"period_init_ms": 1000, "period_max_ms": 4000, "period_increase_factor": 2}}
     _router(out, passwords, config)
-    return [f"Zenoh clients on the cell's LAN: user `operator`, password in volume credentials-operator"]
+    return ["Zenoh clients on the cell's LAN: user `operator`, password in volume credentials-operator"]
 
 
 def main(argv: list[str] | None = None, environ: dict[str, str] | None = None) -> int:

@@ -73,8 +73,9 @@ def service_config_classes(name: str) -> list[type[RuntimeConfig]]:
     return classes or [RuntimeConfig]
 
 
-# What the compose files (compose.yaml, deploy/site/) must not use, with the release that brought it (Compose file attributes
-# by Compose version; what the engine must support by Engine version).
+# What the compose files (compose.yaml, deploy/site/) must not use, with the release that
+# brought it (Compose file attributes by Compose version; what the engine must support by
+# Engine version).
 SERVICE_FEATURES = {
     "develop": "Compose 2.22", "post_start": "Compose 2.30", "pre_stop": "Compose 2.30", "provider": "Compose 2.36",
     "models": "Compose 2.38", "use_api_socket": "Compose 2.35", "label_file": "Compose 2.32", "gpus": "Compose 2.30",
