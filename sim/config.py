@@ -8,6 +8,8 @@ from typing import Annotated
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from services.runtime.files import InputFileError, read_text, safe_yaml
+
 from .errors import ConfigError
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("cell.yaml")
@@ -219,13 +221,15 @@ def load_config(path: str | Path | None = None) -> CellConfig:
     Raises ConfigError with a one-line reason for a missing file, bad YAML or a bad field."""
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read cell config {p}: {exc.strerror or exc}") from None
+        text = read_text(p)
+    except InputFileError as exc:
+        raise ConfigError(f"cannot read cell config {exc}") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = safe_yaml(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"cell config {p} is not valid YAML: {exc}") from None
+        raise ConfigError(f"cell config {p} is not valid YAML: {' '.join(str(exc).split())[:300]}") from None
+    except RecursionError:
+        raise ConfigError(f"cell config {p} is nested too deeply") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"cell config {p} must be a mapping at top level")
     try:

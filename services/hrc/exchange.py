@@ -75,10 +75,15 @@ def load_valid(collection: str, path: Path, skip_invalid: bool) -> tuple[list[di
     return good, skipped
 
 
-def import_path(store: st.Store, path: Path, collection: str | None = None, cell: str | None = None,
-                skip_invalid: bool = False) -> list[ImportReport]:
-    plan = files_to_import(Path(path), collection)
-    loaded = [(c, *load_valid(c, p, skip_invalid)) for c, p in plan]  # validate all before writing any
+def load_import(path: Path, collection: str | None = None,
+                skip_invalid: bool = False) -> list[tuple[str, list[dict[str, Any]], int]]:
+    """Every file of an import read and validated, before anything is written:
+    [(collection, documents, skipped)]."""
+    return [(c, *load_valid(c, p, skip_invalid)) for c, p in files_to_import(Path(path), collection)]
+
+
+def write_import(store: st.Store, loaded: list[tuple[str, list[dict[str, Any]], int]],
+                 cell: str | None = None) -> list[ImportReport]:
     reports = []
     for coll, docs, skipped in loaded:
         rep = ImportReport(coll, read=len(docs) + skipped, skipped=skipped)

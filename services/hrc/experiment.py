@@ -8,22 +8,28 @@ recomputes, and the learned durations and synergies are printed and written out.
 from __future__ import annotations
 
 import base64
+import logging
 import queue
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from services.runtime import store as st
-from services.runtime.bus import Bus
+from services.runtime.bus import Bus, NoReply, RemoteError
 from services.runtime.config import RuntimeConfig
 from services.runtime.synergy_matrix import synergy_matrix
+
+from services.runtime.lifecycle import check
+
+log = logging.getLogger("experiment")
 
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
 # (pick, place, count) per agent: the ETFA goal
@@ -58,6 +64,55 @@ def goal_task_properties() -> list[dict[str, Any]]:
     return [{"name": n, "type": n.split("_")[0], "agent": a, "goal": []} for n, a in agents.items()]
 
 
+# s a campaign keeps trying a step that fails for a passing reason (a service restarting, the
+# store or the router away for a moment) before it gives up with that reason
+RETRY_FOR = 120.0
+
+
+def retrying(stop, what: str, fn, timeout: float = RETRY_FOR):
+    """fn() again while it fails for a passing reason: nobody answered (the service is being
+    restarted), the store is unreachable or paused, the router is away. A long campaign
+    outlives such moments; RuntimeError naming `what` after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        check(stop)
+        try:
+            return fn()
+        except RemoteError as exc:
+            if exc.code != "unavailable" or time.monotonic() > deadline:
+                raise
+            why = exc.reason
+        except (NoReply, st.StoreUnavailable, zenoh.ZError) as exc:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{what}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+            why = type(exc).__name__
+        log.info("retrying", extra={"step": what, "cause": why})
+        if stop is not None:
+            stop.wait(0.5)
+        else:
+            time.sleep(0.5)
+
+
+def submit_plan(bus: Bus, plan: dict[str, Any], stop=None) -> None:
+    """Hand a plan to the dispatcher, again if no reply came: a dispatcher restarted meanwhile
+    resumes it from the store and answers `resumed`, or, once it ran to its end, says it exists."""
+    tries = 0
+
+    def attempt():
+        nonlocal tries
+        tries += 1
+        try:
+            return bus.request(bus.key("dispatcher", "plan"), plan, timeout=30)
+        except RemoteError as exc:
+            if exc.code == "conflict" and tries > 1:  # ours, from an attempt whose reply was lost
+                return {"recipe": plan["recipe"], "accepted": True, "resumed": True}
+            raise
+
+    reply = retrying(stop, f"submitting plan {plan['recipe']}", attempt)
+    if not reply.get("accepted"):
+        raise RuntimeError(f"the dispatcher did not accept {plan['recipe']}: {reply}")
+
+
 def run_random_plans(bus: Bus, rng: random.Random, prefix: str, count: int, plan_timeout: float) -> None:
     """Run `count` random plans one after the other in the bus's cell (recipes prefix-000, …)."""
     events: queue.Queue = queue.Queue()
@@ -68,13 +123,15 @@ def run_random_plans(bus: Bus, rng: random.Random, prefix: str, count: int, plan
         wait_for_end(bus, events, plan["recipe"], plan_timeout)
 
 
-def wait_for_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float) -> None:
-    """Until the run finished (RuntimeError if it aborted or took too long). Events may be
-    lost (a router restart), so the dispatcher is also asked for the run's status now and then."""
+def plan_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float, stop=None) -> tuple[str, str]:
+    """(status, reason) once the run ended: finished, aborted or cancelled; RuntimeError if it
+    took too long. Events may be lost (a router restart), so the dispatcher is also asked for
+    the run's status now and then."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
+        check(stop)
         try:
-            ev = events.get(timeout=5.0)
+            ev = events.get(timeout=2.0 if stop is not None else 5.0)
             status, reason = (ev["event"], ev.get("reason", "")) if ev["recipe"] == recipe else (None, "")
         except queue.Empty:
             try:
@@ -82,12 +139,17 @@ def wait_for_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float) -> 
                 status, reason = run["status"], run.get("reason", "")
             except Exception:  # the dispatcher restarting: ask again later
                 continue
-        if status == "finished":
-            return
-        if status in ("aborted", "cancelled"):
-            raise RuntimeError(f"plan {recipe} {status}: {reason}")
+        if status in ("finished", "aborted", "cancelled"):
+            return status, reason
     raise RuntimeError(f"plan {recipe} did not finish within {timeout:g} s; is the HMI in simulation mode "
                        f"(HRC_HMI_MODE=simulation) and the executor running?")
+
+
+def wait_for_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float, stop=None) -> None:
+    """Until the run finished (RuntimeError if it aborted or took too long)."""
+    status, reason = plan_end(bus, events, recipe, timeout, stop)
+    if status != "finished":
+        raise RuntimeError(f"plan {recipe} {status}: {reason}")
 
 
 @dataclass
@@ -98,15 +160,23 @@ class Campaign:
     durations: list[dict[str, Any]]
     synergies: list[dict[str, Any]]
     recompute: dict[str, Any]
+    ended: dict[str, tuple[str, str]] = field(default_factory=dict)   # recipe -> (status, reason)
+
+    @property
+    def not_finished(self) -> dict[str, tuple[str, str]]:
+        return {r: e for r, e in self.ended.items() if e[0] != "finished"}
 
 
 def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed: int, console: Console,
-                 method: str = "paper", plan_timeout: float = 300.0) -> Campaign:
+                 method: str = "paper", plan_timeout: float = 300.0, stop=None) -> Campaign:
+    """The random plans one after the other; a plan that aborts (a task failed) is recorded with
+    its reason and the campaign goes on; then the statistics recompute."""
     rng = random.Random(seed)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     events: queue.Queue = queue.Queue()
     bus.subscribe(bus.key("plan", "*", "event"), "plan_event", lambda k, m: events.put(m))
     recipes = [f"learn-{stamp}-s{seed}-{k:03d}" for k in range(plans)]
+    ended: dict[str, tuple[str, str]] = {}
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
@@ -114,17 +184,30 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
         for recipe in recipes:
-            reply = bus.request(bus.key("dispatcher", "plan"), random_plan(rng, recipe), timeout=30)
-            if not reply.get("accepted"):
-                raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
-            wait_for_end(bus, events, recipe, plan_timeout)
-            stored += store.count(st.TASK_RESULTS, {"recipe": recipe})  # FerretDB scans: count this run only
+            submit_plan(bus, random_plan(rng, recipe), stop)
+            ended[recipe] = plan_end(bus, events, recipe, plan_timeout, stop)
+            if ended[recipe][0] != "finished":
+                progress.console.print(f"plan {recipe} {ended[recipe][0]}: {ended[recipe][1]}")
+            # FerretDB scans: count this run only
+            stored += retrying(stop, "counting results", lambda: store.count(st.TASK_RESULTS, {"recipe": recipe}))
             progress.update(bar, advance=1, stored=f"results stored: {stored}")
     wall = time.monotonic() - t0
-    results = stored
-    reply = bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300)
-    return Campaign(recipes, wall, results, store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
-                    store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0}), reply)
+    reply = retrying(stop, "recomputing the statistics",
+                     lambda: bus.request(bus.key("statistics", "recompute"), {"method": method}, timeout=300))
+    durations, synergies = retrying(stop, "reading the statistics", lambda: (
+        store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
+        store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0})))
+    return Campaign(recipes, wall, stored, durations, synergies, reply, ended)
+
+
+def ended_summary(camp: Campaign) -> str:
+    """'48 finished, 2 aborted (task r3_pick_blue_box failed: …; …)'."""
+    counts: dict[str, int] = {}
+    for status, _ in camp.ended.values():
+        counts[status] = counts.get(status, 0) + 1
+    text = ", ".join(f"{n} {status}" for status, n in sorted(counts.items(), key=lambda kv: kv[0] != "finished"))
+    reasons = sorted({reason for status, reason in camp.not_finished.values()})
+    return text + (f" ({'; '.join(reasons)})" if reasons else "")
 
 
 def matrix_table(synergies, agent: str, other: str) -> Table:
@@ -151,25 +234,27 @@ def durations_table(durations) -> Table:
 
 
 def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp: Campaign, plans: int,
-                  seed: int) -> list[str]:
+                  seed: int, stop=None) -> list[str]:
     """Collections, charts and report.md in `out`; returns the Fig. 5 violations it reports."""
     from services.statistics import FIG5_FINDING, fig5_violations
 
     from .exchange import export_cell
 
     out.mkdir(parents=True, exist_ok=True)
-    export_cell(store, out, cfg.cell, [st.TASK_DURATIONS, st.TASK_SYNERGIES])
+    retrying(stop, "exporting the statistics",
+             lambda: export_cell(store, out, cfg.cell, [st.TASK_DURATIONS, st.TASK_SYNERGIES]))
+    first = next((r for r in camp.recipes if camp.ended.get(r, ("finished",))[0] == "finished"), camp.recipes[0])
     charts = {"durations.png": {"kind": "durations"}, "synergy_bars.png": {"kind": "synergy_bars"},
               f"synergy_heatmap_{ROBOT}.png": {"kind": "synergy_heatmap", "agent": ROBOT, "concurrent_agent": HUMAN},
               f"synergy_heatmap_{HUMAN}.png": {"kind": "synergy_heatmap", "agent": HUMAN, "concurrent_agent": ROBOT},
-              "timeline_first_plan.png": {"kind": "timeline", "recipe": camp.recipes[0]}}
+              "timeline_first_plan.png": {"kind": "timeline", "recipe": first}}
     for name, req in charts.items():
-        reply = bus.request(bus.key("statistics", "chart"), req, timeout=120)
+        reply = retrying(stop, f"drawing {name}", lambda: bus.request(bus.key("statistics", "chart"), req, timeout=120))
         (out / name).write_bytes(base64.b64decode(reply["data"]))
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
     lines = [f"# Learning run: {plans} random plans (seed {seed})", "",
-             f"- cell `{cfg.cell}`, {len(camp.recipes)} plans, {camp.results} results stored "
-             f"(expected {plans * TASKS_PER_PLAN}), campaign {camp.wall:.1f} s wall",
+             f"- cell `{cfg.cell}`, {len(camp.recipes)} plans ({ended_summary(camp)}), {camp.results} results "
+             f"stored (expected {plans * TASKS_PER_PLAN} if every plan finished), campaign {camp.wall:.1f} s wall",
              f"- statistics: method `{camp.recompute['method']}`, {camp.recompute['durations']} durations, "
              f"{camp.recompute['synergies']} synergies from {camp.recompute['results']} results", "",
              "## The paper's finding (Fig. 5) on the robot's matrix", "",
@@ -197,6 +282,26 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
 
 COMPARE_MODES = ("baseline", "synergy")
 MOSAIC_GOAL = Path(__file__).resolve().parents[1] / "planner" / "goals" / "mosaic24.yaml"
+
+
+def read_compare_goal(path: Path) -> str:
+    """The goal file's text, checked as the planner service will check it against the simulated
+    cell's tasks, so a bad goal is refused before any stack starts (PlanningError)."""
+    from services.planner.errors import PlanningError
+    from services.planner.goal import goal_from_dict, parse_goal_text, task_properties_from_documents
+    from services.runtime.files import InputFileError, read_text
+    from sim.cell import build_catalogue
+
+    try:
+        text = read_text(path)
+    except InputFileError as exc:
+        raise PlanningError(str(exc)) from None
+    props = task_properties_from_documents(s.to_properties() for s in build_catalogue(ROBOT, HUMAN).values())
+    try:
+        goal_from_dict(parse_goal_text(text, str(path)), props)
+    except PlanningError as exc:
+        raise PlanningError(exc if str(exc).startswith(str(path)) else f"{path}: {exc}") from None
+    return text
 
 
 @dataclass
@@ -232,12 +337,14 @@ def executed_makespan(store: st.Store, recipe: str) -> float:
 
 
 def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, time_limit: float, console: Console,
-                   goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0) -> Comparison:
+                   goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0,
+                   stop=None) -> Comparison:
     """Plan the goal in both modes with the planner service, then run the two plans alternately."""
     plans = {}
     for mode in COMPARE_MODES:
-        plans[mode] = bus.request(bus.key("planner", "solve"), {"goal": goal_text, "mode": mode, "time_limit": time_limit,
-                                                                "seed": seed, "replan": replan}, timeout=time_limit + 120)
+        request = {"goal": goal_text, "mode": mode, "time_limit": time_limit, "seed": seed, "replan": replan}
+        plans[mode] = retrying(stop, f"planning the {mode} plan",
+                               lambda: bus.request(bus.key("planner", "solve"), request, timeout=time_limit + 120))
         p = plans[mode]["planner"]
         console.print(f"{mode} plan {plans[mode]['plan_id']}: predicted makespan {p['predicted_makespan']:.2f} s "
                       f"({p['status']}, {p['solve_time']:.1f} s)")
@@ -254,12 +361,10 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
         for k in range(runs):
             for mode in COMPARE_MODES:  # alternately, so slow drifts of the cell hit both alike
                 recipe = f"cmp-{stamp}-{mode}-{k:03d}"
-                reply = bus.request(bus.key("dispatcher", "plan"), {**plans[mode], "recipe": recipe}, timeout=30)
-                if not reply.get("accepted"):
-                    raise RuntimeError(f"the dispatcher did not accept {recipe}: {reply}")
-                wait_for_end(bus, events, recipe, plan_timeout)
+                submit_plan(bus, {**plans[mode], "recipe": recipe}, stop)
+                wait_for_end(bus, events, recipe, plan_timeout, stop)
                 recipes[mode].append(recipe)
-                executed[mode].append(executed_makespan(store, recipe))
+                executed[mode].append(retrying(stop, "reading the results", lambda: executed_makespan(store, recipe)))
                 progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
     return Comparison(plans, recipes, executed, time.monotonic() - t0)
 

@@ -73,8 +73,12 @@ def router() -> None:
         stop.wait()
 
 
-def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str]):
-    """A supervisor for the stack, its children started; exits with a clear line if it cannot."""
+def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str],
+           stop):
+    """A supervisor for the stack, its children started; exits with a clear line if it cannot,
+    raises Stopped (its children stopped) if a signal comes meanwhile."""
+    from services.runtime.lifecycle import Stopped
+
     from . import stack
     from .supervisor import Supervisor
 
@@ -85,22 +89,28 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
         c.env.update(extra_env)
     data = Path(cfg.data_dir)
     sup = Supervisor(comps, data / "logs", data / "stack.json")
+    err.print(f"stack starting: {', '.join(names)} (logs in {data / 'logs'})")
     try:
-        sup.start()
+        sup.start(stop=stop)
+    except Stopped:
+        sup.stop()
+        raise
     except RuntimeError as exc:
         sup.stop()
         fail(str(exc), 1)
-    err.print(f"stack starting: {', '.join(names)} (logs in {data / 'logs'})")
     return sup
 
 
-def _wait_alive(cfg: RuntimeConfig, names, sup, stop, timeout: float = 60.0) -> None:
+def _wait_alive(cfg: RuntimeConfig, names, stop, timeout: float = 60.0) -> None:
+    """Until every service's liveliness token is there (run it under work_until_stopped, whose
+    thread restarts a child that dies meanwhile)."""
     from services.runtime.bus import Bus
+    from services.runtime.lifecycle import check
 
     deadline = time.monotonic() + timeout
-    with Bus(cfg, "hrc-wait") as bus:
-        while not stop.is_set():
-            sup.poll()
+    with Bus(cfg, "hrc-wait", wait=timeout, stop=stop) as bus:
+        while True:
+            check(stop)
             missing = set(names) - bus.alive_services(0.5)
             if not missing:
                 return
@@ -116,6 +126,7 @@ def up(
     import_path: Optional[Path] = typer.Option(None, "--import", help="once the stack is up, import this mongoexport file or folder"),
 ) -> None:
     """Start the whole stack as child processes; restart any that dies; Ctrl-C stops all."""
+    from services.runtime.lifecycle import Stopped, work_until_stopped
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
@@ -126,6 +137,7 @@ def up(
     unknown = [n for n in names if n not in stack.SERVICES]
     if unknown:
         fail(f"unknown service(s): {', '.join(unknown)}; known: {', '.join(stack.SERVICES)}")
+    docs = _import_files(import_path) if import_path is not None else None  # a bad file: before any child
     setup_logging("supervisor", cfg.log_level)
     extra_env = {}
     if "hmi" in names and not os.environ.get("HRC_HMI_PIN") and os.environ.get("HRC_HMI_MODE", "operator") == "operator":
@@ -133,27 +145,45 @@ def up(
         extra_env["HRC_HMI_PIN"] = f"{secrets.randbelow(10**6):06d}"
         err.print(f"HMI operator PIN for this run: {extra_env['HRC_HMI_PIN']} (set HRC_HMI_PIN to choose one)")
     stop = stop_event()
-    sup = _stack(cfg, names, router, docstore, extra_env)
     try:
-        if import_path is not None:
-            _import_when_up(cfg, import_path, stop, sup)
+        sup = _stack(cfg, names, router, docstore, extra_env, stop)
+    except Stopped:
+        return
+    try:
+        if docs is not None:
+            work_until_stopped(stop, lambda: _import_when_up(cfg, docs, stop), sup)
         err.print("Ctrl-C stops the stack")
         sup.run(stop)
-    except (RuntimeError, ValueError) as exc:  # an unusable import file, a store that never came
+    except Stopped:
+        pass  # the usual end of `hrc up`
+    except (RuntimeError, ValueError) as exc:  # a store that never came
         sup.stop()
         fail(str(exc), 1)
     sup.stop()
 
 
-def _import_when_up(cfg: RuntimeConfig, path: Path, stop, sup) -> None:
+def _import_files(path: Path):
+    """The documents of a mongoexport file or folder, validated (exit 2 with one line if not)."""
+    from services.runtime.extjson import ExtJsonError
+
+    from .exchange import ImportError_, load_import
+
+    try:
+        return load_import(path)
+    except (ImportError_, ExtJsonError) as exc:
+        fail(str(exc))
+
+
+def _import_when_up(cfg: RuntimeConfig, loaded, stop) -> None:
+    from services.runtime.lifecycle import check
     from services.runtime.store import Store
 
-    from .exchange import import_path
+    from .exchange import write_import
 
     with Store(cfg) as store:
         deadline = time.monotonic() + 30
-        while not stop.is_set():
-            sup.poll()
+        while True:
+            check(stop)
             try:
                 store.ensure_indexes()
                 break
@@ -161,15 +191,14 @@ def _import_when_up(cfg: RuntimeConfig, path: Path, stop, sup) -> None:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"store at {cfg.mongo_where} not reachable for the import")
                 stop.wait(0.2)
-        for r in import_path(store, path, None, cfg.cell):
+        for r in write_import(store, loaded, cfg.cell):
             err.print(f"imported {r.collection}: {r.new} new, {r.present} already present")
     err.print(f"REST API: http://127.0.0.1:{os.environ.get('HRC_API_PORT', '8000')}/docs, "
               f"HMI: http://127.0.0.1:{os.environ.get('HRC_HMI_PORT', '8080')}/")
 
 
-def _simulated_stack(cfg: RuntimeConfig, console, stop):
-    """The running stack if every service is alive (None), else a new one whose HMI forwards
-    human tasks to the simulated human, returned once every service is alive."""
+def _stack_running(cfg: RuntimeConfig) -> bool:
+    """Whether every service of a stack is alive on the configured router."""
     import zenoh
 
     from services.runtime.bus import Bus
@@ -178,27 +207,37 @@ def _simulated_stack(cfg: RuntimeConfig, console, stop):
 
     try:
         with Bus(cfg, "experiment") as bus:
-            running = set(stack.SERVICES) <= bus.alive_services(1.0)
+            return set(stack.SERVICES) <= bus.alive_services(1.0)
     except zenoh.ZError:  # no router: no stack yet
-        running = False
-    if running:
-        console.print("using the running stack (its HMI must be in simulation mode)")
-        return None
-    sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""})
+        return False
+
+
+def _simulated_stack(cfg: RuntimeConfig, stop):
+    """A new stack whose HMI forwards human tasks to the simulated human, returned once every
+    service is alive; stopped again if that fails or a signal comes meanwhile."""
+    from services.runtime.lifecycle import work_until_stopped
+
+    from . import stack
+
+    sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""}, stop)
     try:
-        _wait_alive(cfg, stack.SERVICES, sup, stop)
-    except RuntimeError as exc:
+        work_until_stopped(stop, lambda: _wait_alive(cfg, stack.SERVICES, stop), sup)
+    except BaseException as exc:
         sup.stop()
-        fail(str(exc), 1)
+        if isinstance(exc, RuntimeError) and not isinstance(exc, typer.Exit):
+            fail(str(exc), 1)
+        raise
     return sup
 
 
 @contextmanager
 def _experiment_stack():
     """What both experiment commands run in: the config, quiet logging, the stop signal, a
-    console and the simulated stack (a new one is stopped at the end); a failed run ends with
-    one readable line."""
+    console and the simulated stack (the running one, else a new one, stopped at the end); a
+    failed run ends with one readable line. Their work runs under work_until_stopped, so the
+    stack's children are restarted while it runs and a signal stops everything from any phase."""
     from services.runtime.bus import BusError, RemoteError
+    from services.runtime.lifecycle import Stopped
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
@@ -206,9 +245,15 @@ def _experiment_stack():
     setup_logging("experiment", "WARNING")
     stop = stop_event()
     console = Console()
-    sup = _simulated_stack(cfg, console, stop)
+    own = not _stack_running(cfg)
+    if not own:
+        console.print("using the running stack (its HMI must be in simulation mode)")
+    sup = stopped = None
     try:
+        sup = _simulated_stack(cfg, stop) if own else None
         yield cfg, console, stop, sup
+    except Stopped as exc:
+        stopped = exc
     except typer.Exit:  # already said (a click Exit is a RuntimeError too)
         raise
     except RemoteError as exc:
@@ -218,6 +263,12 @@ def _experiment_stack():
     finally:
         if sup:
             sup.stop()
+    if stopped is not None:
+        stopped.wait_for_worker()
+        print(f"error: {stopped} before the end: "
+              + ("the stack it started is stopped" if own else "the running stack goes on; a plan run it started "
+                 "may still be running (see GET /plan-runs)"), file=sys.stderr)
+        raise typer.Exit(stopped.exit_code)
 
 
 experiment_app = typer.Typer(help="The paper's experiment on the live stack.", no_args_is_help=True)
@@ -234,6 +285,7 @@ def experiment_learn(
 ) -> None:
     """Run random ETFA plans in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
+    from services.runtime.lifecycle import work_until_stopped
     from services.runtime.store import Store
     from services.statistics import FIG5_FINDING
 
@@ -243,13 +295,16 @@ def experiment_learn(
         fail(f"unknown method {method!r}; expected paper, bayes or rate")
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
-            camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method)
-            console.print(exp.durations_table(camp.durations))
-            console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
-            console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
-            problems = exp.write_outputs(out, cfg, bus, store, camp, plans, seed)
-        console.print(f"{camp.results} results stored for {plans} plans (expected {plans * exp.TASKS_PER_PLAN}); "
+        def campaign():
+            with Bus(cfg, "experiment", wait=30, stop=stop) as bus, Store(cfg) as store:
+                camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, stop=stop)
+                console.print(exp.durations_table(camp.durations))
+                console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
+                console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
+                return camp, exp.write_outputs(out, cfg, bus, store, camp, plans, seed, stop)
+
+        camp, problems = work_until_stopped(stop, campaign, sup)
+        console.print(f"{camp.results} results stored for {plans} plans ({exp.ended_summary(camp)}); "
                       f"campaign {camp.wall:.1f} s, total {time.monotonic() - t_start:.1f} s wall")
         console.print(f"paper finding ({FIG5_FINDING}): "
                       + ("reproduced" if not problems else "NOT reproduced: " + "; ".join(problems)))
@@ -273,28 +328,33 @@ def experiment_compare(
     docs: bool = typer.Option(True, "--docs/--no-docs", help="also write the chart to docs/plan_comparison.png"),
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
+    from services.planner.errors import PlanningError
     from services.runtime import store as st
     from services.runtime.bus import Bus
     from services.runtime.config import REPO_ROOT
+    from services.runtime.lifecycle import work_until_stopped
     from services.runtime.store import Store
 
     from . import experiment as exp
 
-    goal_path = goal or exp.MOSAIC_GOAL
     try:
-        goal_text = goal_path.read_text(encoding="utf-8")
-    except OSError as exc:
-        fail(f"cannot read the goal {goal_path}: {exc.strerror or exc}")
+        goal_text = exp.read_compare_goal(goal or exp.MOSAIC_GOAL)
+    except PlanningError as exc:
+        fail(str(exc))
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, "experiment") as bus, Store(cfg) as store:
-            if not store.count(st.TASK_SYNERGIES):
-                console.print(f"no synergies in the store for cell {cfg.cell}: learning them from {learn_plans} "
-                              "random plans")
-                camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console)
-                console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
-                              f"from {camp.results} results")
-            cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed)
+        def comparison():
+            with Bus(cfg, "experiment", wait=30, stop=stop) as bus, Store(cfg) as store:
+                if not exp.retrying(stop, "reading the synergies", lambda: store.count(st.TASK_SYNERGIES)):
+                    console.print(f"no synergies in the store for cell {cfg.cell}: learning them from "
+                                  f"{learn_plans} random plans")
+                    camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console, stop=stop)
+                    console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
+                                  f"from {camp.results} results ({exp.ended_summary(camp)})")
+                return exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan,
+                                          seed=seed, stop=stop)
+
+        cmp = work_until_stopped(stop, comparison, sup)
         console.print(exp.comparison_table(cmp))
         console.print(f"synergy / baseline executed makespan: {cmp.executed_ratio:.3f} "
                       f"(predicted by the evaluator: {cmp.predicted_ratio:.3f}); {runs} runs each, "
@@ -343,15 +403,17 @@ def import_(
     from services.runtime.extjson import ExtJsonError
     from services.runtime.store import Store, StoreUnavailable
 
-    from .exchange import ImportError_, import_path
+    from .exchange import ImportError_, load_import, write_import
 
     cfg = config()
+    try:
+        loaded = load_import(path, collection, skip_invalid)  # every file checked before the store is
+    except (ImportError_, ExtJsonError) as exc:
+        fail(str(exc))
     with Store(cfg) as store:
         try:
             store.ensure_indexes()
-            reports = import_path(store, path, collection, cfg.cell, skip_invalid)
-        except (ImportError_, ExtJsonError) as exc:
-            fail(str(exc))
+            reports = write_import(store, loaded, cfg.cell)
         except StoreUnavailable as exc:
             fail(f"store unreachable at {cfg.mongo_where}: {str(exc).splitlines()[0]}", 1)
     table = Table(title=f"import into cell {cfg.cell}")

@@ -1,7 +1,9 @@
 """Runs the stack's components as child processes and keeps them running.
 
-A child that dies is restarted with exponential backoff (reset once it has run for a while);
-SIGINT/SIGTERM stops every child: SIGTERM, then SIGKILL for any still there after the grace.
+A child that dies is restarted with exponential backoff (reset once it has run for a while)
+by poll(), which the command's main thread calls every 0.1 s whatever else it does (run(), or
+lifecycle.work_until_stopped while a campaign runs); stop() stops every child: SIGTERM, then
+SIGKILL for any still there after the grace.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.runtime.lifecycle import check
 from .stack import Component
 
 log = logging.getLogger("supervisor")
@@ -77,20 +80,25 @@ class Supervisor:
         log.info("started", extra={"component": c.name, "pid": child.proc.pid, "restarts": child.restarts})
         self._write_state()
 
-    def start(self, infra_timeout: float = 20.0) -> None:
+    def start(self, infra_timeout: float = 20.0, stop=None) -> None:
+        """Router and docstore first, once listening the services. A set `stop` (a signal
+        meanwhile) raises Stopped; what was started is then the caller's to stop()."""
         infra = [ch for ch in self.children if ch.component.infra]
+        check(stop)
         for ch in infra:
             self._spawn(ch)
         deadline = time.monotonic() + infra_timeout
         for ch in infra:
             host, port = ch.component.port
             while not port_open(host, port):
+                check(stop)
                 if ch.proc.poll() is not None:
                     raise RuntimeError(f"{ch.component.name} exited with code {ch.proc.returncode} at start; "
                                        f"see {self.log_dir / (ch.component.name + '.log')}")
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{ch.component.name} is not listening on {host}:{port} after {infra_timeout:g} s")
                 time.sleep(0.05)
+        check(stop)
         for ch in self.children:
             if not ch.component.infra:
                 self._spawn(ch)

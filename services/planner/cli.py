@@ -211,9 +211,13 @@ def _store_plan(store, plan, goal_obj: Goal, replan: bool) -> str:
 
 def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     """Submit the plan, follow it until it ends, print the executed makespan."""
+    import threading
+
     import zenoh
 
     from services.runtime.bus import Bus, BusError, RemoteError
+    from services.runtime.lifecycle import Stopped, work_until_stopped
+    from services.runtime.service import stop_event
     from services.runtime.store import StoreUnavailable
 
     from .remote import executed_makespan, follow_run, subscribe_events
@@ -226,7 +230,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             replans.append(ev)
             typer.echo(f"re-planned ({len(replans)})", err=True)
 
-    try:
+    def follow() -> tuple[dict, int]:
         with Bus(cfg, "hrc-plan") as bus:
             events = subscribe_events(bus)
             try:
@@ -237,18 +241,30 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(f"no dispatcher answered ({exc}); is the stack running (hrc up)?")
             if not reply.get("accepted"):
                 _fail(f"the dispatcher did not accept plan run {recipe}: {reply}")
+            submitted.set()
             typer.echo(f"dispatched as plan run {recipe}", err=True)
             try:
-                end = follow_run(bus, events, recipe, run_timeout, on_event)
+                end = follow_run(bus, events, recipe, run_timeout, on_event, stop)
             except TimeoutError as exc:
                 _fail(str(exc))
             try:
                 run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
-                n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
+                return end, int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
             except BusError:
-                n_replans = len(replans)
+                return end, len(replans)
+
+    # SIGTERM, SIGINT or SIGHUP end the command at once; the plan run goes on in the cell.
+    stop, submitted = stop_event(), threading.Event()
+    try:
+        end, n_replans = work_until_stopped(stop, follow)
     except zenoh.ZError as exc:
         _fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}")
+    except Stopped as exc:
+        exc.wait_for_worker()
+        typer.echo(f"error: {exc}: " + (f"no longer following plan run {recipe}, which goes on in the cell "
+                                        f"(cancel it with POST /plan-runs/{recipe}/cancel)" if submitted.is_set()
+                                        else "the plan was not dispatched"), err=True)
+        raise typer.Exit(exc.exit_code)
     try:
         makespan, n = executed_makespan(store, recipe)
     except StoreUnavailable as exc:

@@ -46,6 +46,7 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from services.runtime.extjson import ExtJsonError, read_documents
+from services.runtime.files import InputFileError, read_text, safe_yaml
 
 from .errors import PlanningError
 
@@ -383,18 +384,20 @@ def parse_goal_text(text: str, source: str = "<goal>") -> Any:
     try:
         if stripped.startswith("{") or stripped.startswith("["):
             return json.loads(text)
-        return yaml.safe_load(text)
+        return safe_yaml(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
         line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise PlanningError(f"{source}: not valid JSON/YAML: {line}") from None
+    except RecursionError:
+        raise PlanningError(f"{source}: nested too deeply to be a goal or plan") from None
 
 
 def read_goal_file(path: Path) -> Any:
     """A goal or plan file's content, JSON or YAML; PlanningError naming the file otherwise."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlanningError(f"{path}: {exc.strerror or exc}") from None
+        text = read_text(path)
+    except InputFileError as exc:
+        raise PlanningError(str(exc)) from None
     return parse_goal_text(text, str(path))
 
 

@@ -8,16 +8,19 @@ from typing import Any, Callable
 
 from services.runtime import store as st
 from services.runtime.bus import Bus, BusError
+from services.runtime.lifecycle import check
 
 TERMINAL = ("finished", "aborted", "cancelled")
 
 
 def follow_run(bus: Bus, events: queue.Queue, recipe: str, timeout: float,
-               on_event: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+               on_event: Callable[[dict[str, Any]], None] | None = None, stop=None) -> dict[str, Any]:
     """Until the run ends; returns {status, reason}. Events can be lost (a router restart), so the
-    dispatcher is asked for the run's status whenever no event came for a few seconds."""
+    dispatcher is asked for the run's status whenever no event came for a few seconds. A set
+    `stop` raises Stopped."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
+        check(stop)
         try:
             ev = events.get(timeout=min(3.0, max(0.05, deadline - time.monotonic())))
         except queue.Empty:

@@ -11,11 +11,13 @@ from typing import Any, Iterable
 
 from bson import json_util
 
+from .files import InputFileError, read_text
+
 _RELAXED = json_util.JSONOptions(json_mode=json_util.JSONMode.RELAXED, tz_aware=True)
 
 
-class ExtJsonError(ValueError):
-    """A file that is neither a JSON array of documents nor JSON lines."""
+class ExtJsonError(InputFileError):
+    """A file that is neither a JSON array of documents nor JSON lines (or cannot be read)."""
 
 
 def parse_documents(text: str, source: str = "<input>") -> list[dict[str, Any]]:
@@ -26,7 +28,9 @@ def parse_documents(text: str, source: str = "<input>") -> list[dict[str, Any]]:
         try:
             docs = json_util.loads(stripped, json_options=_RELAXED)
         except (ValueError, TypeError) as exc:
-            raise ExtJsonError(f"{source}: not valid extended JSON: {exc}") from None
+            raise ExtJsonError(f"{source}: not valid extended JSON: {_first_line(exc)}") from None
+        except RecursionError:
+            raise ExtJsonError(f"{source}: nested too deeply to be a document") from None
     else:
         docs = []
         for lineno, line in enumerate(stripped.splitlines(), 1):
@@ -35,18 +39,23 @@ def parse_documents(text: str, source: str = "<input>") -> list[dict[str, Any]]:
             try:
                 docs.append(json_util.loads(line, json_options=_RELAXED))
             except (ValueError, TypeError) as exc:
-                raise ExtJsonError(f"{source}:{lineno}: not valid extended JSON: {exc}") from None
+                raise ExtJsonError(f"{source}:{lineno}: not valid extended JSON: {_first_line(exc)}") from None
+            except RecursionError:
+                raise ExtJsonError(f"{source}:{lineno}: nested too deeply to be a document") from None
     if not isinstance(docs, list) or not all(isinstance(d, dict) for d in docs):
         raise ExtJsonError(f"{source}: expected a JSON array of objects or one object per line")
     return docs
 
 
+def _first_line(exc: Exception) -> str:
+    return (str(exc).splitlines() or [type(exc).__name__])[0][:300]
+
+
 def read_documents(path: str | Path) -> list[dict[str, Any]]:
-    path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ExtJsonError(f"{path}: {exc.strerror or exc}") from None
+        text = read_text(path)
+    except InputFileError as exc:
+        raise ExtJsonError(str(exc)) from None
     return parse_documents(text, str(path))
 
 

@@ -26,11 +26,27 @@ def load_config(config_cls: type[C]) -> C:
         raise SystemExit(2) from None
 
 
-def stop_event() -> threading.Event:
-    """An event set by SIGTERM or SIGINT, so the main thread can shut down in order."""
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+class StopEvent(threading.Event):
+    """Set by the first stop signal; `signum` says which one (None: set by the program)."""
+
+    signum: int | None = None
+
+
+def stop_event() -> StopEvent:
+    """An event set by SIGTERM, SIGINT or SIGHUP (a closed terminal), so the main thread can
+    shut down in order instead of dying with its children left running."""
+    stop = StopEvent()
+
+    def handler(signum, _frame) -> None:
+        if not stop.is_set():
+            stop.signum = signum
+        stop.set()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, handler)
     return stop
 
 

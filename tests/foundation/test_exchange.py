@@ -66,5 +66,5 @@ def test_import_errors_are_one_readable_line(stack_env, tmp_path):
     assert r.returncode == 0
     with Store(RuntimeConfig.from_env(stack_env)) as store:
         assert store.count("task_results") == 1  # nothing of the failed import was written
-    r = hrc({**stack_env, "HRC_MONGO_URL": "mongodb://127.0.0.1:1"}, "import", str(bad))
+    r = hrc({**stack_env, "HRC_MONGO_URL": "mongodb://127.0.0.1:1"}, "import", str(bad), "--skip-invalid")
     assert r.returncode == 1 and "unreachable" in r.stderr

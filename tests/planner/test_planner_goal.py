@@ -100,7 +100,7 @@ def test_bad_goal_documents(properties, tmp_path):
     bad.write_text("goal: [unclosed\n")
     with pytest.raises(PlanningError, match="not valid JSON/YAML"):
         load_goal(bad, properties)
-    with pytest.raises(PlanningError, match="No such file"):
+    with pytest.raises(PlanningError, match="no such file"):
         load_goal(tmp_path / "missing.yaml", properties)
 
 

@@ -97,11 +97,8 @@ def test_unreadable_file_exit_2(tmp_path, content):
     path = tmp_path / "broken.json"
     path.write_text(content)
     res = runner.invoke(app, ["fit", str(path)])
-    if content == "":
-        assert res.exit_code == 0 and json.loads(res.stdout) == {"task_durations": [], "task_synergies": []}
-    else:
-        assert res.exit_code == 2
-        assert len(res.stderr.strip().splitlines()) == 1
+    assert res.exit_code == 2  # an empty file too: an empty collection is exported as []
+    assert len(res.stderr.strip().splitlines()) == 1
 
 
 def test_missing_file_and_bad_method(tmp_path):
