@@ -90,7 +90,7 @@ def create_app(cfg: HmiConfig) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         broadcaster.bind(asyncio.get_running_loop())
-        bus = busmod.Bus(cfg, "hmi")
+        bus = busmod.Bus(cfg, "hmi", wait=30.0)  # the router may be restarting, as for every service
         app.state.bus = bus
 
         def publish(key: str, message: dict[str, Any], schema: str) -> None:

@@ -365,6 +365,47 @@ def experiment_compare(
 
 
 @app.command()
+def chaos(
+    plans: int = typer.Option(200, min=1, max=100000, help="random plans the campaign executes"),
+    seed: int = typer.Option(1, help="seed of the plans and of the fault injector"),
+    stack: str = typer.Option("own", help="own: `hrc experiment learn` with its own stack (as `make run`); "
+                                          "up: on a stack `hrc up` started"),
+    fault_every: float = typer.Option(4.0, min=0.2, help="mean seconds between two faults"),
+    faults: str = typer.Option(",".join(("kill", "kill_several", "store_pause", "router_restart", "clock_jump", "delay")),
+                               help="comma-separated fault kinds to inject"),
+    out: Path = typer.Option(Path("out/chaos"), help="folder for the run's data, logs, chaos.md and chaos.json"),
+) -> None:
+    """A learning campaign on the live simulated stack while seeded faults hit it at random times; then
+    the table: faults by kind, plans finished or aborted and why, results lost or duplicated, statistics
+    against an offline fit. Exit 0 only if nothing was lost or duplicated and every check held."""
+    from services.runtime.lifecycle import Stopped
+    from services.runtime.service import stop_event
+
+    from . import chaos as ch
+    from . import stack as stack_module
+
+    kinds = tuple(k for k in faults.split(",") if k)
+    unknown = [k for k in kinds if k not in ch.FAULT_KINDS]
+    if unknown or not kinds:
+        fail(f"unknown fault kind(s): {', '.join(unknown) or '(none given)'}; known: {', '.join(ch.FAULT_KINDS)}")
+    if stack not in ("own", "up"):
+        fail(f"--stack must be own or up, not {stack!r}")
+    if not stack_module.DOCSTORE_BIN.exists():
+        fail(f"{stack_module.DOCSTORE_BIN} is missing: build it with `make docstore`")
+    stop = stop_event()
+    console = Console()
+    try:
+        run = ch.run_chaos(plans, seed, stack, fault_every, out, stop, console.print, kinds)
+    except Stopped as exc:
+        fail(f"{exc}: the campaign and its stack are stopped", exc.exit_code)
+    except RuntimeError as exc:
+        fail(str(exc), 1)
+    console.print("\n".join(ch.report_lines(run)))
+    console.print(f"report: {run.out / 'chaos.md'}")
+    raise typer.Exit(0 if run.passed else 1)
+
+
+@app.command()
 def status(
     expect: Optional[str] = typer.Option(None, help="comma-separated services that must be alive (default: all of `hrc up`)"),
     timeout: float = typer.Option(1.5, help="seconds to wait for liveliness replies"),

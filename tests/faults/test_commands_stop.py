@@ -153,12 +153,12 @@ def campaign_running(cmd: Command) -> None:
 
 
 def serving(cmd: Command) -> None:
-    wait_until(lambda: "Ctrl-C stops" in cmd.output(), 300, 0.2, what="the serving phase")
+    wait_until(lambda: "Ctrl-C stops" in " ".join(cmd.output().split()), 300, 0.2, what="the serving phase")
 
 
 def line(text: str):
     def wait(cmd: Command) -> None:
-        wait_until(lambda: text in cmd.output(), 300, 0.1, what=repr(text))
+        wait_until(lambda: text in " ".join(cmd.output().split()), 300, 0.1, what=repr(text))
     wait.__name__ = f"after {text!r}"
     return wait
 

@@ -137,3 +137,18 @@ def test_stop_ends_the_services_before_their_router_and_docstore(tmp_path):
     sup.stop()
     assert order.read_text().splitlines() == ["service stopped", "infra stopping"]
     assert time.monotonic() - t0 < 5
+
+
+def test_every_service_started_before_its_router_waits_for_it(start, tmp_path):
+    """A service (re)started while its router is down, as the supervisor does after a router
+    restart, waits for the router instead of exiting (the HMI exited at once: found by hrc chaos)."""
+    port, mongo = free_port(), free_port()
+    env = {"HRC_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}", "HRC_MONGO_URL": f"mongodb://127.0.0.1:{mongo}",
+           "HRC_DATA_DIR": str(tmp_path / "hrc"), "HRC_API_PORT": str(free_port()), "HRC_HMI_PORT": str(free_port()),
+           "HRC_HMI_PIN": "123456", "HRC_CELL": "late"}
+    procs = [start([sys.executable, "-m", f"services.{name}"], env, name) for name in SERVICES]
+    time.sleep(3.0)  # each has started and found no router
+    start([sys.executable, "-m", "services.hrc.main", "router"], {**env, "HRC_ZENOH_LISTEN": env["HRC_ZENOH_CONNECT"]},
+          "router")
+    wait_until(lambda: status({**os.environ, **env}).returncode == 0, 60, 0.5, what="every service alive")
+    assert all(p.p.poll() is None for p in procs)
