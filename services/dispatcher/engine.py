@@ -381,6 +381,13 @@ class Dispatcher:
             self._event(run, "task_started", tid)
             return
         ts.update(t_start=fb.get("t_start"), t_end=fb.get("t_end"))
+        if run.status != "running":
+            # The answer to the cancel of a run that ended (failed: plan aborted): recorded, but it
+            # decides nothing, least of all a second end with itself as the reason.
+            ok = fb["status"] == "finished" and fb.get("outcome", 1) == 1
+            ts.update(status="finished" if ok else "failed", **({} if ok else {"reason": fb.get("reason") or ""}))
+            self._save(run)
+            return
         if fb["status"] == "finished" and fb.get("outcome", 1) == 1:
             ts["status"] = "finished"
             self._advance(run, finished=tid)

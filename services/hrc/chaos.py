@@ -108,7 +108,8 @@ class Injector:
     def stop(self) -> None:
         """No more faults; whatever is paused runs again, every clock is set right."""
         self._stop.set()
-        self._thread.join(15)
+        if self._thread.ident is not None:
+            self._thread.join(15)
         self.resume_all()
         for f in self.skew_dir.glob("*"):
             f.unlink(missing_ok=True)
@@ -230,6 +231,11 @@ class Observer:
             with self._lock:
                 self.told[msg["idempotency_key"]] = msg.get("outcome", 0)
 
+    def snapshot(self) -> tuple[dict[str, int], dict[str, int]]:
+        """(reported, told) so far."""
+        with self._lock:
+            return dict(self.reported), dict(self.told)
+
     def close(self) -> None:
         self.bus.close()
 
@@ -308,8 +314,7 @@ def audit(cfg: RuntimeConfig, observer: Observer, plans: int, converge_timeout: 
             if equal or time.monotonic() > deadline:
                 break
             time.sleep(2.0)
-    with observer._lock:
-        reported, told = dict(observer.reported), dict(observer.told)
+    reported, told = observer.snapshot()
     return Audit(plans=runs, stored=len(results), reported=len(reported), told=len(told),
                  lost_told=sorted(set(told) - set(keys)), lost_reported=sorted(set(reported) - set(keys)),
                  lost_finished=lost_finished, duplicate_keys=sum(n - 1 for n in keys.values()),

@@ -162,14 +162,15 @@ def up(
     sup.stop()
 
 
-def _import_files(path: Path):
-    """The documents of a mongoexport file or folder, validated (exit 2 with one line if not)."""
+def _import_files(path: Path, collection: str | None = None, skip_invalid: bool = False):
+    """The documents of a mongoexport file or folder, every file read and validated before any
+    store or stack is touched (exit 2 with one line if one is unusable)."""
     from services.runtime.extjson import ExtJsonError
 
     from .exchange import ImportError_, load_import
 
     try:
-        return load_import(path)
+        return load_import(path, collection, skip_invalid)
     except (ImportError_, ExtJsonError) as exc:
         fail(str(exc))
 
@@ -371,8 +372,8 @@ def chaos(
     stack: str = typer.Option("own", help="own: `hrc experiment learn` with its own stack (as `make run`); "
                                           "up: on a stack `hrc up` started"),
     fault_every: float = typer.Option(4.0, min=0.2, help="mean seconds between two faults"),
-    faults: str = typer.Option(",".join(("kill", "kill_several", "store_pause", "router_restart", "clock_jump", "delay")),
-                               help="comma-separated fault kinds to inject"),
+    faults: Optional[str] = typer.Option(None, help="comma-separated fault kinds to inject (default: all of kill, "
+                                                     "kill_several, store_pause, router_restart, clock_jump, delay)"),
     out: Path = typer.Option(Path("out/chaos"), help="folder for the run's data, logs, chaos.md and chaos.json"),
 ) -> None:
     """A learning campaign on the live simulated stack while seeded faults hit it at random times; then
@@ -384,7 +385,7 @@ def chaos(
     from . import chaos as ch
     from . import stack as stack_module
 
-    kinds = tuple(k for k in faults.split(",") if k)
+    kinds = ch.FAULT_KINDS if faults is None else tuple(k for k in faults.split(",") if k)
     unknown = [k for k in kinds if k not in ch.FAULT_KINDS]
     if unknown or not kinds:
         fail(f"unknown fault kind(s): {', '.join(unknown) or '(none given)'}; known: {', '.join(ch.FAULT_KINDS)}")
@@ -441,16 +442,12 @@ def import_(
     skip_invalid: bool = typer.Option(False, "--skip-invalid", help="drop records that fail their schema"),
 ) -> None:
     """Load mongoexport files (extended JSON) into the store, idempotently."""
-    from services.runtime.extjson import ExtJsonError
     from services.runtime.store import Store, StoreUnavailable
 
-    from .exchange import ImportError_, load_import, write_import
+    from .exchange import write_import
 
     cfg = config()
-    try:
-        loaded = load_import(path, collection, skip_invalid)  # every file checked before the store is
-    except (ImportError_, ExtJsonError) as exc:
-        fail(str(exc))
+    loaded = _import_files(path, collection, skip_invalid)
     with Store(cfg) as store:
         try:
             store.ensure_indexes()

@@ -102,6 +102,28 @@ def test_timeout_and_cancel(pipeline, start):
                what="the cancelled attempt's result")
 
 
+def test_an_aborted_run_keeps_the_reason_of_the_failure_that_ended_it(pipeline, start):
+    """The tasks still running when a run aborts are cancelled, and their answer (failed: plan
+    aborted) comes after the end: it must not end the run a second time with itself as the
+    reason (found by hrc chaos: "task r2_pick_orange_box failed: plan aborted")."""
+    bus, store, events, procs, _ = pipeline
+    procs["executor"].stop()
+    start(procs["executor"].argv, {**procs["executor"].env, "SCRIPTED_FAIL": '["r-first/r1/0"]',
+                                   "SCRIPTED_DURATIONS": '{"pick_orange_box": 0.3, "pick_white_box": 5}'}, "first")
+    wait_alive(bus, ["scripted_executor"])
+    submit(bus, {"recipe": "r-first", "tasks": [{"id": "r1", "name": "pick_orange_box", "agent": ROBOT},
+                                                {"id": "h1", "name": "pick_white_box", "agent": HUMAN}]})
+    ev = events.wait_for("r-first")
+    assert ev["event"] == "aborted" and ev["reason"] == "task r1 failed: scripted failure", ev
+    def status():
+        return bus.request(bus.key("dispatcher", "command"), {"recipe": "r-first", "command": "status"})
+    run = wait_until(lambda: (r := status())["tasks"]["h1"]["status"] == "failed" and r, 10,
+                     what="the cancelled task's answer heard")
+    assert run["status"] == "aborted" and run["reason"] == "task r1 failed: scripted failure", run
+    events.wait_for("r-first")  # takes in every event heard so far
+    assert [e["event"] for e in events.events if e["recipe"] == "r-first"].count("aborted") == 1
+
+
 def test_unknown_task_properties_fail_the_task(pipeline):
     bus, store, events, *_ = pipeline
     store["task_properties"].delete_one({"cell": store.cfg.cell, "name": "pick_white_box"})
