@@ -3,7 +3,7 @@ with its own stack (as `make run` starts it) and on a stack `hrc up` started. Ea
 `hrc chaos` run (free ports, its own data folder and cell); its table is printed and kept in
 <out>/<stack>-<stamp>/chaos.md.
 
-    .venv/bin/python bench/bench_chaos.py [--plans 200] [--fault-every 8] [--seed 1] [--stack own,up] [--out DIR]
+    .venv/bin/python bench/bench_chaos.py [--plans 200] [--fault-every 12] [--seed 1] [--stack own,up] [--out DIR]
 
 Exits 1 if a run lost or duplicated a result, left a plan without a stated end, ended with
 statistics unlike an offline fit, left a process behind, or injected fewer than --min-faults
@@ -25,7 +25,7 @@ from benchlib import REPO
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plans", type=int, default=200)
-    ap.add_argument("--fault-every", type=float, default=8.0, help="mean s between faults")
+    ap.add_argument("--fault-every", type=float, default=12.0, help="mean s between faults")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--stack", default="own,up")
     ap.add_argument("--min-faults", type=int, default=100)

@@ -292,32 +292,37 @@ def statistics_match(store: st.Store, results: list[dict[str, Any]], method: str
                   f"(largest relative difference {worst:.1e})")
 
 
-def audit(cfg: RuntimeConfig, observer: Observer, plans: int, converge_timeout: float = 180.0) -> Audit:
+def audit(cfg: RuntimeConfig, observer, plans: int, converge_timeout: float = 180.0) -> Audit:
+    """What the store holds against what was reported and told. Read again until nothing is
+    missing and the statistics match, or `converge_timeout` passed: a result still in the task
+    manager's outbox, or statistics still being written, is late, not lost."""
+    reported, told = observer.snapshot()
+    deadline = time.monotonic() + converge_timeout
     with st.Store(cfg) as store:
-        runs = {d["recipe"]: (d["status"], d.get("reason") or "") for d in _retry(
-            lambda: store.find(st.PLAN_RUNS, projection={"recipe": 1, "status": 1, "reason": 1}))}
-        run_tasks = {d["recipe"]: d["tasks"] for d in _retry(
-            lambda: store.find(st.PLAN_RUNS, {"status": "finished"}, projection={"recipe": 1, "tasks": 1}))}
-        results = _retry(lambda: store.find(st.TASK_RESULTS))
-        keys = Counter(r["idempotency_key"] for r in results)
-        successes = Counter((r["recipe"], r["task_id"]) for r in results if r.get("outcome") == 1)
-        stored_ok = {(r["recipe"], r["task_id"], r["attempt"]) for r in results if r.get("outcome") == 1}
-        lost_finished = [f"{recipe}/{tid}/{ts.get('attempt', 0)}" for recipe, tasks in run_tasks.items()
-                         for tid, ts in tasks.items()
-                         if ts["status"] == "finished" and (recipe, tid, ts.get("attempt", 0)) not in stored_ok]
-        unexplained = [f"{r}: {s}" for r, (s, why) in runs.items() if s != "finished" and not why]
-        if len(runs) != plans:
-            unexplained.append(f"{len(runs)} plan runs stored for {plans} plans")
-        deadline = time.monotonic() + converge_timeout
-        while True:  # the statistics service may still be catching up after the last fault
+        while True:
+            runs = {d["recipe"]: (d["status"], d.get("reason") or "") for d in _retry(
+                lambda: store.find(st.PLAN_RUNS, projection={"recipe": 1, "status": 1, "reason": 1}))}
+            run_tasks = {d["recipe"]: d["tasks"] for d in _retry(
+                lambda: store.find(st.PLAN_RUNS, {"status": "finished"}, projection={"recipe": 1, "tasks": 1}))}
+            results = _retry(lambda: store.find(st.TASK_RESULTS))
+            keys = Counter(r["idempotency_key"] for r in results)
+            stored_ok = {(r["recipe"], r["task_id"], r["attempt"]) for r in results if r.get("outcome") == 1}
+            lost_finished = [f"{recipe}/{tid}/{ts.get('attempt', 0)}" for recipe, tasks in run_tasks.items()
+                             for tid, ts in tasks.items()
+                             if ts["status"] == "finished" and (recipe, tid, ts.get("attempt", 0)) not in stored_ok]
+            lost_told, lost_reported = sorted(set(told) - set(keys)), sorted(set(reported) - set(keys))
             equal, detail = _retry(lambda: statistics_match(store, results))
-            if equal or time.monotonic() > deadline:
+            settled = equal and not (lost_told or lost_reported or lost_finished)
+            if settled or time.monotonic() > deadline:
                 break
             time.sleep(2.0)
-    reported, told = observer.snapshot()
-    return Audit(plans=runs, stored=len(results), reported=len(reported), told=len(told),
-                 lost_told=sorted(set(told) - set(keys)), lost_reported=sorted(set(reported) - set(keys)),
-                 lost_finished=lost_finished, duplicate_keys=sum(n - 1 for n in keys.values()),
+    successes = Counter((r["recipe"], r["task_id"]) for r in results if r.get("outcome") == 1)
+    unexplained = [f"{r}: {s}" for r, (s, why) in runs.items() if s != "finished" and not why]
+    if len(runs) != plans:
+        unexplained.append(f"{len(runs)} plan runs stored for {plans} plans")
+    return Audit(plans=runs, stored=len(results), reported=len(reported), told=len(told), lost_told=lost_told,
+                 lost_reported=lost_reported, lost_finished=lost_finished,
+                 duplicate_keys=sum(n - 1 for n in keys.values()),
                  duplicate_successes=[f"{r}/{t}" for (r, t), n in successes.items() if n > 1],
                  statistics_equal=equal, statistics_detail=detail, unexplained=unexplained)
 

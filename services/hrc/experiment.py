@@ -131,7 +131,7 @@ def plan_end(bus: Bus, events: queue.Queue, recipe: str, timeout: float, stop=No
     while time.monotonic() < deadline:
         check(stop)
         try:
-            ev = events.get(timeout=2.0 if stop is not None else 5.0)
+            ev = events.get(timeout=2.0)
             status, reason = (ev["event"], ev.get("reason", "")) if ev["recipe"] == recipe else (None, "")
         except queue.Empty:
             try:

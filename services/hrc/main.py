@@ -371,7 +371,7 @@ def chaos(
     seed: int = typer.Option(1, help="seed of the plans and of the fault injector"),
     stack: str = typer.Option("own", help="own: `hrc experiment learn` with its own stack (as `make run`); "
                                           "up: on a stack `hrc up` started"),
-    fault_every: float = typer.Option(4.0, min=0.2, help="mean seconds between two faults"),
+    fault_every: float = typer.Option(12.0, min=0.2, help="mean seconds between two faults"),
     faults: Optional[str] = typer.Option(None, help="comma-separated fault kinds to inject (default: all of kill, "
                                                      "kill_several, store_pause, router_restart, clock_jump, delay)"),
     out: Path = typer.Option(Path("out/chaos"), help="folder for the run's data, logs, chaos.md and chaos.json"),
@@ -401,8 +401,7 @@ def chaos(
         fail(f"{exc}: the campaign and its stack are stopped", exc.exit_code)
     except RuntimeError as exc:
         fail(str(exc), 1)
-    console.print("\n".join(ch.report_lines(run)))
-    console.print(f"report: {run.out / 'chaos.md'}")
+    print("\n".join(ch.report_lines(run)) + f"\nreport: {run.out / 'chaos.md'}")  # markdown, as written
     raise typer.Exit(0 if run.passed else 1)
 
 

@@ -295,3 +295,17 @@ def test_experiment_stack_restarts_killed_services_during_the_campaign(commands,
     summary = " ".join(cmd.output().split())
     assert re.search(r"results stored for 6 plans \((\d+) finished", summary), summary[-2000:]
     assert not marked(cmd.mark)
+
+
+# -- offline commands that run long: no child, they end on the signal ------------------------------------------------
+
+OFFLINE = {"sim coupling": ["sim", "coupling", "-n", "50"], "sim experiment-check": ["sim", "experiment-check"]}
+
+
+@pytest.mark.parametrize("name,sig", [("sim coupling", signal.SIGTERM)]
+                         + [pytest.param(n, s, marks=pytest.mark.slow) for n in OFFLINE for s in SIGNALS
+                            if (n, s) != ("sim coupling", signal.SIGTERM)])
+def test_offline_commands(commands, tmp_path, name, sig):
+    cmd = Command(OFFLINE[name], {"HRC_DATA_DIR": str(tmp_path / "hrc")}, tmp_path)
+    commands.append(cmd)
+    check_stop(cmd, lambda c: time.sleep(10), sig, None)  # importing or computing, whichever it is by then
