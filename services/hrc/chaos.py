@@ -338,7 +338,6 @@ def _retry(fn, timeout: float = 60.0):
             time.sleep(0.5)
 
 
-
 @dataclass
 class ChaosRun:
     stack: str
@@ -390,7 +389,9 @@ def _stop_process(p: subprocess.Popen, timeout: float = 30.0) -> float | None:
 
 
 def run_chaos(plans: int, seed: int, stack: str, mean_interval: float, out: Path, stop, say=print,
-              kinds: tuple[str, ...] = FAULT_KINDS, sim_speed: float = 0.0) -> ChaosRun:
+              kinds: tuple[str, ...] = FAULT_KINDS) -> ChaosRun:
+    """One campaign on free ports with its own data folder and cell, faults meanwhile, the audit,
+    the stop; the report is written to <out>/<stack>-<stamp>/chaos.md and chaos.json."""
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     run = f"{stamp}-{uuid.uuid4().hex[:8]}"
     out = out / f"{stack}-{stamp}"
@@ -399,7 +400,7 @@ def run_chaos(plans: int, seed: int, stack: str, mean_interval: float, out: Path
     env = {**os.environ, "HRC_DATA_DIR": str(data), "HRC_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}",
            "HRC_MONGO_URL": f"mongodb://127.0.0.1:{free_port()}", "HRC_API_PORT": str(free_port()),
            "HRC_HMI_PORT": str(free_port()), "HRC_CELL": "chaos", "HRC_CLOCK_SKEW_DIR": str(data / "clock"),
-           "HRC_SIM_SPEED": str(sim_speed), RUN_MARK: run}
+           RUN_MARK: run}
     for k in ("HRC_ZENOH_LISTEN", "HRC_CELLS"):
         env.pop(k, None)
     cfg = RuntimeConfig.from_env({k: v for k, v in env.items() if k in {
@@ -434,18 +435,22 @@ def run_chaos(plans: int, seed: int, stack: str, mean_interval: float, out: Path
         injector.stop()
         say(f"campaign over after {wall:.0f} s, {len(injector.faults)} faults injected; auditing")
         code = campaign.poll()
+        result = None
         if code not in (None, 0):
             problems.append(f"`hrc experiment learn` exited with {code}: "
-                            + log.read_text(errors="replace").strip().splitlines()[-1][:300])
-        if not _alive(cfg, 120, stop):
+                            + (log.read_text(errors="replace").strip().splitlines() or [""])[-1][:300])
+        if stack == "own" and code is not None:
+            problems.append("no audit: the campaign's own stack ended with it")
+        elif not _alive(cfg, 120, stop):
             problems.append("the stack was not alive again within 120 s of the last fault")
-        result = audit(cfg, observer, plans)
+        if stack == "up" or code is None:
+            result = audit(cfg, observer, plans)
     finally:
         if injector is not None:
             injector.stop()
         if observer is not None:
             observer.close()
-        stop_s = None
+        stop_s = 0.0
         for p in (campaign, owner):
             if p is not None and p.poll() is None:
                 stop_s = _stop_process(p)

@@ -25,9 +25,8 @@ from rich.table import Table
 from services.runtime import store as st
 from services.runtime.bus import Bus, NoReply, RemoteError
 from services.runtime.config import RuntimeConfig
-from services.runtime.synergy_matrix import synergy_matrix
-
 from services.runtime.lifecycle import check
+from services.runtime.synergy_matrix import synergy_matrix
 
 log = logging.getLogger("experiment")
 

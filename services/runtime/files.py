@@ -16,9 +16,9 @@ from typing import Any
 
 import yaml
 
-# Largest input file read (bytes), HRC_MAX_INPUT_BYTES to change it: a mongoexport of a million
+# Largest input file read (bytes) unless HRC_MAX_INPUT_BYTES says otherwise: a mongoexport of a million
 # task results is about 400 MB, and its Python objects take several times that in memory.
-MAX_INPUT_BYTES = int(os.environ.get("HRC_MAX_INPUT_BYTES", 512 << 20))
+MAX_INPUT_BYTES = 512 << 20
 
 _OTHER_ENCODINGS = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
                     (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16"))
@@ -36,10 +36,21 @@ def _size(n: int) -> str:
     raise AssertionError
 
 
-def read_text(path: str | Path, max_bytes: int | None = None) -> str:
+def _limit() -> int:
+    """Read at each call, not at import: a bad value must be one error line of the command that
+    reads a file, not a traceback of every command."""
+    raw = os.environ.get("HRC_MAX_INPUT_BYTES", "")
+    if not raw:
+        return MAX_INPUT_BYTES
+    if not raw.isdigit():
+        raise InputFileError(f"HRC_MAX_INPUT_BYTES: {raw!r} is not a number of bytes")
+    return int(raw)
+
+
+def read_text(path: str | Path) -> str:
     """The file's text (UTF-8, a BOM allowed); InputFileError for anything else."""
     p = Path(path)
-    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    limit = _limit()
     try:
         info = p.stat()
     except FileNotFoundError:

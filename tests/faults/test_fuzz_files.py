@@ -224,3 +224,14 @@ def test_hrc_script_refuses_a_file_that_is_not_utf8(tmp_path):
     r = subprocess.run([str(Path(sys.executable).with_name("hrc")), "stats", "fit", str(path)], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not UTF-8" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("limit, says", [("512M", "is not a number of bytes"), ("100", "larger than the 100 bytes")])
+def test_input_size_limit_from_the_environment_is_checked_when_a_file_is_read(tmp_path, limit, says):
+    """HRC_MAX_INPUT_BYTES was parsed at import: a value like `512M` ended every command, even
+    one reading no file, in a traceback. A bad value is now one error line of a command that reads
+    a file, and a good one applies to the file read."""
+    env = {**os.environ, "HRC_MAX_INPUT_BYTES": limit}
+    r = subprocess.run([sys.executable, "-m", "services.hrc.main", "stats", "fit", str(SAFETY_AREAS / "task_results.json")],
+                       capture_output=True, text=True, timeout=120, env=env, cwd=REPO)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and says in r.stderr, r.stderr
