@@ -5,6 +5,7 @@ import hashlib
 import hmac
 import logging
 import os
+import re
 import secrets
 import threading
 from collections import deque
@@ -16,6 +17,12 @@ log = logging.getLogger("hmi.auth")
 
 COOKIE = "hmi_session"
 FAILURE_WINDOW = 60.0  # s over which wrong PINs are counted per client
+
+
+def cookie_name(agent: str) -> str:
+    """The session cookie of the HMI of `agent`: browsers send a host's cookies to every port,
+    so the HMIs of two humans on one host must not share a cookie name."""
+    return f"{COOKIE}_{re.sub(r'[^A-Za-z0-9_-]', '_', agent)}"
 
 
 def load_secret(path: Path) -> bytes:

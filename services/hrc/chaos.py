@@ -44,14 +44,15 @@ from pathlib import Path
 from typing import Any
 
 from services.runtime import store as st
+from services.runtime.access import AUDITOR, OPERATOR
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
 from services.runtime.lifecycle import Stopped, check
 
-from .stack import SERVICES
+from .stack import alive_names
 
 FAULT_KINDS = ("kill", "kill_several", "store_pause", "router_restart", "clock_jump", "delay")
-COMPONENTS = (*SERVICES, "router", "docstore")
+INFRA = ("router", "docstore")
 RUN_MARK = "HRC_CHAOS_RUN"
 HRC = [sys.executable, "-m", "services.hrc.main"]
 
@@ -189,7 +190,7 @@ class Injector:
         return Fault(0, "router_restart", ["router"])
 
     def _clock_jump(self) -> Fault | None:
-        pids = {n: p for n, p in self.pids().items() if n in SERVICES}
+        pids = {n: p for n, p in self.pids().items() if n not in INFRA}
         if not pids:
             return None
         name = self.rng.choice(sorted(pids))
@@ -217,7 +218,7 @@ class Observer:
         self.reported: dict[str, int] = {}   # goal id -> outcome, from executor/*/result
         self.told: dict[str, int] = {}       # idempotency key -> outcome, from finished/failed feedback
         self._lock = threading.Lock()
-        self.bus = Bus(cfg, "chaos", wait=60)
+        self.bus = Bus(cfg, AUDITOR, wait=60)
         b = self.bus
         b.subscribe(b.key("executor", "*", "result"), "executor_result", self._on_result)
         b.subscribe(b.key("task", "*", "feedback"), "task_feedback", self._on_feedback)
@@ -246,8 +247,9 @@ class Audit:
     stored: int
     reported: int
     told: int
-    lost_told: list[str]                       # acknowledged to the dispatcher, not stored
-    lost_reported: list[str]                   # reported by an executor, not stored
+    lost_told: list[str]                       # acknowledged to the dispatcher, neither stored nor journaled
+    lost_reported: list[str]                   # reported by an executor, neither stored nor journaled
+    late: list[str]                            # in the task manager's journal, not stored yet
     lost_finished: list[str]                   # tasks a finished run counts as done without a stored success
     duplicate_keys: int                        # results stored twice under one idempotency key
     duplicate_successes: list[str]             # tasks whose success is stored twice (two attempts)
@@ -257,7 +259,7 @@ class Audit:
 
     @property
     def passed(self) -> bool:
-        return not (self.lost_told or self.lost_reported or self.lost_finished or self.duplicate_keys
+        return not (self.lost_told or self.lost_reported or self.late or self.lost_finished or self.duplicate_keys
                     or self.duplicate_successes or self.unexplained) and self.statistics_equal
 
 
@@ -294,9 +296,13 @@ def statistics_match(store: st.Store, results: list[dict[str, Any]], method: str
 
 def audit(cfg: RuntimeConfig, observer, plans: int, converge_timeout: float = 180.0) -> Audit:
     """What the store holds against what was reported and told. Read again until nothing is
-    missing and the statistics match, or `converge_timeout` passed: a result still in the task
-    manager's outbox, or statistics still being written, is late, not lost."""
+    missing and the statistics match, or `converge_timeout` passed: a result in the task
+    manager's journal (durable, stored behind), or statistics still being written, is late, not
+    lost; only one in neither the store nor the journal is lost."""
+    from services.task_manager import journal_path, unstored_in
+
     reported, told = observer.snapshot()
+    journal = journal_path(cfg.data_dir, cfg.cell)
     deadline = time.monotonic() + converge_timeout
     with st.Store(cfg) as store:
         while True:
@@ -310,9 +316,11 @@ def audit(cfg: RuntimeConfig, observer, plans: int, converge_timeout: float = 18
             lost_finished = [f"{recipe}/{tid}/{ts.get('attempt', 0)}" for recipe, tasks in run_tasks.items()
                              for tid, ts in tasks.items()
                              if ts["status"] == "finished" and (recipe, tid, ts.get("attempt", 0)) not in stored_ok]
-            lost_told, lost_reported = sorted(set(told) - set(keys)), sorted(set(reported) - set(keys))
+            # read after the store: a result stored meanwhile left the journal after it was stored
+            late = set(unstored_in(journal)) - set(keys)
+            lost_told, lost_reported = sorted(set(told) - set(keys) - late), sorted(set(reported) - set(keys) - late)
             equal, detail = _retry(lambda: statistics_match(store, results))
-            settled = equal and not (lost_told or lost_reported or lost_finished)
+            settled = equal and not (late or lost_told or lost_reported or lost_finished)
             if settled or time.monotonic() > deadline:
                 break
             time.sleep(2.0)
@@ -321,7 +329,7 @@ def audit(cfg: RuntimeConfig, observer, plans: int, converge_timeout: float = 18
     if len(runs) != plans:
         unexplained.append(f"{len(runs)} plan runs stored for {plans} plans")
     return Audit(plans=runs, stored=len(results), reported=len(reported), told=len(told), lost_told=lost_told,
-                 lost_reported=lost_reported, lost_finished=lost_finished,
+                 lost_reported=lost_reported, late=sorted(late), lost_finished=lost_finished,
                  duplicate_keys=sum(n - 1 for n in keys.values()),
                  duplicate_successes=[f"{r}/{t}" for (r, t), n in successes.items() if n > 1],
                  statistics_equal=equal, statistics_detail=detail, unexplained=unexplained)
@@ -365,10 +373,10 @@ def _spawn(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
 
 def _alive(cfg: RuntimeConfig, timeout: float, stop) -> bool:
     deadline = time.monotonic() + timeout
-    with Bus(cfg, "chaos-wait", wait=timeout, stop=stop) as bus:
+    with Bus(cfg, OPERATOR, wait=timeout, stop=stop) as bus:
         while time.monotonic() < deadline:
             check(stop)
-            if set(SERVICES) <= bus.alive_services(0.5):
+            if set(alive_names(cfg)) <= bus.alive_services(0.5):
                 return True
     return False
 
@@ -404,7 +412,8 @@ def run_chaos(plans: int, seed: int, stack: str, mean_interval: float, out: Path
     for k in ("HRC_ZENOH_LISTEN", "HRC_CELLS"):
         env.pop(k, None)
     cfg = RuntimeConfig.from_env({k: v for k, v in env.items() if k in {
-        "HRC_DATA_DIR", "HRC_ZENOH_CONNECT", "HRC_MONGO_URL", "HRC_CELL", "HRC_MONGO_DB"}})
+        "HRC_DATA_DIR", "HRC_ZENOH_CONNECT", "HRC_MONGO_URL", "HRC_CELL", "HRC_MONGO_DB", "HRC_CREDENTIALS_DIR",
+        "HRC_ROBOTS", "HRC_HUMANS"}})
     learn = ["experiment", "learn", "--plans", str(plans), "--seed", str(seed), "--out", str(out / "experiment")]
     say(f"chaos run {run}: {plans} plans through `hrc experiment learn` "
         + ("with its own stack" if stack == "own" else "on a stack started by `hrc up`")
@@ -506,14 +515,16 @@ def report_lines(c: ChaosRun) -> list[str]:
         lines += ["", "| results | count |", "|---|---|",
                   f"| stored | {a.stored} |", f"| reported by the executors (seen on the bus) | {a.reported} |",
                   f"| acknowledged to the dispatcher (seen on the bus) | {a.told} |",
-                  f"| lost: acknowledged, not stored | {len(a.lost_told)} |",
-                  f"| lost: reported by an executor, not stored | {len(a.lost_reported)} |",
+                  f"| late: in the task manager's journal, not stored yet | {len(a.late)} |",
+                  f"| lost: acknowledged, neither stored nor journaled | {len(a.lost_told)} |",
+                  f"| lost: reported by an executor, neither stored nor journaled | {len(a.lost_reported)} |",
                   f"| lost: counted done by a finished run, no success stored | {len(a.lost_finished)} |",
                   f"| duplicated: stored twice under one key | {a.duplicate_keys} |",
                   f"| duplicated: one task's success stored twice | {len(a.duplicate_successes)} |",
                   "", f"- statistics equal to an offline fit of the stored results: "
                       f"**{'yes' if a.statistics_equal else 'NO'}** ({a.statistics_detail})"]
-        for name, items in (("lost (acknowledged)", a.lost_told), ("lost (reported)", a.lost_reported),
+        for name, items in (("late (journaled)", a.late), ("lost (acknowledged)", a.lost_told),
+                            ("lost (reported)", a.lost_reported),
                             ("lost (finished runs)", a.lost_finished), ("duplicated successes", a.duplicate_successes),
                             ("unexplained", a.unexplained)):
             if items:
@@ -535,7 +546,7 @@ def write_report(c: ChaosRun) -> None:
         a = c.audit
         summary["audit"] = {"plans": {r: list(v) for r, v in a.plans.items()}, "stored": a.stored,
                             "reported": a.reported, "told": a.told, "lost_told": a.lost_told,
-                            "lost_reported": a.lost_reported, "lost_finished": a.lost_finished,
+                            "lost_reported": a.lost_reported, "late": a.late, "lost_finished": a.lost_finished,
                             "duplicate_keys": a.duplicate_keys, "duplicate_successes": a.duplicate_successes,
                             "statistics_equal": a.statistics_equal, "statistics_detail": a.statistics_detail,
                             "unexplained": a.unexplained}

@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from services.runtime.access import OPERATOR
 from services.runtime.config import ConfigError, RuntimeConfig
 
 app = typer.Typer(help="coworkcell: learn task durations and human-robot synergies, plan shared work.",
@@ -51,32 +52,46 @@ _mount_optional("sim.cli", "sim", "The simulated workcell: coupling table, rende
 
 @app.command()
 def router() -> None:
-    """Run a Zenoh router (a Python session in router mode) on HRC_ZENOH_LISTEN."""
+    """Run a Zenoh router (a Python session in router mode) on HRC_ZENOH_LISTEN, with
+    user/password authentication and the access control of services.runtime.access."""
+    import json
+
     import zenoh
 
-    from services.runtime.bus import zenoh_config
+    from services.runtime import access
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
     from .stack import router_endpoint
 
     cfg = config()
-    cfg = cfg.model_copy(update={"zenoh_mode": "router", "zenoh_listen": router_endpoint(cfg)})
+    endpoint = router_endpoint(cfg)
     log = setup_logging("router", cfg.log_level)
     stop = stop_event()
     try:
-        session = zenoh.open(zenoh_config(cfg))
+        roster = access.Roster.of(cfg)
+        dictionary = access.ensure_credentials(cfg.credentials_path, roster)
+    except (ValueError, OSError) as exc:
+        fail(f"cannot set up the bus credentials in {cfg.credentials_path}: {exc}")
+    zc = zenoh.Config()
+    for key, value in access.router_config(roster, [endpoint], str(dictionary.resolve())).items():
+        zc.insert_json5(key, json.dumps(value))
+    try:
+        session = zenoh.open(zc)
     except zenoh.ZError as exc:
-        fail(f"cannot open the router on {cfg.zenoh_listen}: {exc}")
+        fail(f"cannot open the router on {endpoint}: {exc}")
     with session:
-        log.info("router listening", extra={"endpoint": cfg.zenoh_listen})
+        log.info("router listening", extra={"endpoint": endpoint, "credentials": str(cfg.credentials_path)})
         stop.wait()
 
 
 def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str],
-           stop):
+           stop, component_env: dict[str, dict[str, str]] | None = None):
     """A supervisor for the stack, its children started; exits with a clear line if it cannot,
-    raises Stopped (its children stopped) if a signal comes meanwhile."""
+    raises Stopped (its children stopped) if a signal comes meanwhile. Every identity's bus
+    credentials are made on first start (the router and the services read them from the
+    credentials folder)."""
+    from services.runtime import access
     from services.runtime.lifecycle import Stopped
 
     from . import stack
@@ -84,12 +99,19 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
 
     if docstore and not stack.DOCSTORE_BIN.exists():
         fail(f"{stack.DOCSTORE_BIN} is missing: build it with `make docstore` (or pass --no-docstore)")
-    comps = stack.components(cfg, router, docstore, names)
+    try:
+        access.ensure_credentials(cfg.credentials_path, access.Roster.of(cfg))
+    except (ValueError, OSError) as exc:
+        fail(f"cannot set up the bus credentials in {cfg.credentials_path}: {exc}")
+    comps = stack.components(cfg, router, docstore, names, int(os.environ.get("HRC_HMI_PORT", "8080")))
     for c in comps:
         c.env.update(extra_env)
+        c.env.update((component_env or {}).get(c.name, {}))
     data = Path(cfg.data_dir)
     sup = Supervisor(comps, data / "logs", data / "stack.json")
-    err.print(f"stack starting: {', '.join(names)} (logs in {data / 'logs'})")
+    # before the start, which a signal may interrupt
+    err.print(f"stack starting: {', '.join(c.name for c in comps if not c.infra)} (logs in {data / 'logs'}, "
+              f"bus credentials in {cfg.credentials_path})")
     try:
         sup.start(stop=stop)
     except Stopped:
@@ -108,7 +130,7 @@ def _wait_alive(cfg: RuntimeConfig, names, stop, timeout: float = 60.0) -> None:
     from services.runtime.lifecycle import check
 
     deadline = time.monotonic() + timeout
-    with Bus(cfg, "hrc-wait", wait=timeout, stop=stop) as bus:
+    with Bus(cfg, OPERATOR, wait=timeout, stop=stop) as bus:
         while True:
             check(stop)
             missing = set(names) - bus.alive_services(0.5)
@@ -139,14 +161,13 @@ def up(
         fail(f"unknown service(s): {', '.join(unknown)}; known: {', '.join(stack.SERVICES)}")
     docs = _import_files(import_path) if import_path is not None else None  # a bad file: before any child
     setup_logging("supervisor", cfg.log_level)
-    extra_env = {}
+    pins = {}
     if "hmi" in names and not os.environ.get("HRC_HMI_PIN") and os.environ.get("HRC_HMI_MODE", "operator") == "operator":
-        # A local run without a configured PIN gets a fresh one, shown once here.
-        extra_env["HRC_HMI_PIN"] = f"{secrets.randbelow(10**6):06d}"
-        err.print(f"HMI operator PIN for this run: {extra_env['HRC_HMI_PIN']} (set HRC_HMI_PIN to choose one)")
+        pins = _hmi_pins(cfg)
     stop = stop_event()
     try:
-        sup = _stack(cfg, names, router, docstore, extra_env, stop)
+        sup = _stack(cfg, names, router, docstore, {}, stop,
+                     {identity: {"HRC_HMI_PIN": pin} for identity, pin in pins.items()})
     except Stopped:
         return
     try:
@@ -173,6 +194,24 @@ def _import_files(path: Path, collection: str | None = None, skip_invalid: bool 
         return load_import(path, collection, skip_invalid)
     except (ImportError_, ExtJsonError) as exc:
         fail(str(exc))
+
+
+def _hmi_pins(cfg: RuntimeConfig) -> dict[str, str]:
+    """Each HMI's operator PIN (one per human), made on first start in the credentials folder
+    and shown here; HRC_HMI_PIN sets one PIN for all instead."""
+    from services.runtime import access
+
+    from .stack import alive_names
+
+    base = int(os.environ.get("HRC_HMI_PORT", "8080"))
+    pins = {}
+    for i, identity in enumerate(alive_names(cfg, ("hmi",))):
+        path = cfg.credentials_path / f"{identity}.pin"
+        pins[identity] = access.read_secret(path) or f"{secrets.randbelow(10**6):06d}"
+        access.write_secret(path, pins[identity])
+        err.print(f"HMI of {identity.removeprefix('hmi-')}: http://127.0.0.1:{base + i}/ PIN {pins[identity]} "
+                  f"(in {path}; set HRC_HMI_PIN to choose one)")
+    return pins
 
 
 def _import_when_up(cfg: RuntimeConfig, loaded, stop) -> None:
@@ -207,8 +246,8 @@ def _stack_running(cfg: RuntimeConfig) -> bool:
     from . import stack
 
     try:
-        with Bus(cfg, "experiment") as bus:
-            return set(stack.SERVICES) <= bus.alive_services(1.0)
+        with Bus(cfg, OPERATOR) as bus:
+            return set(stack.alive_names(cfg)) <= bus.alive_services(1.0)
     except zenoh.ZError:  # no router: no stack yet
         return False
 
@@ -222,7 +261,7 @@ def _simulated_stack(cfg: RuntimeConfig, stop):
 
     sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""}, stop)
     try:
-        work_until_stopped(stop, lambda: _wait_alive(cfg, stack.SERVICES, stop), sup)
+        work_until_stopped(stop, lambda: _wait_alive(cfg, stack.alive_names(cfg), stop), sup)
     except BaseException as exc:
         sup.stop()
         if isinstance(exc, RuntimeError) and not isinstance(exc, typer.Exit):
@@ -297,7 +336,7 @@ def experiment_learn(
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
         def campaign():
-            with Bus(cfg, "experiment", wait=30, stop=stop) as bus, Store(cfg) as store:
+            with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
                 camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, stop=stop)
                 console.print(exp.durations_table(camp.durations))
                 console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
@@ -345,7 +384,7 @@ def experiment_compare(
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
         def comparison():
-            with Bus(cfg, "experiment", wait=30, stop=stop) as bus, Store(cfg) as store:
+            with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
                 if not exp.retrying(stop, "reading the synergies", lambda: store.count(st.TASK_SYNERGIES)):
                     console.print(f"no synergies in the store for cell {cfg.cell}: learning them from "
                                   f"{learn_plans} random plans")
@@ -415,12 +454,12 @@ def status(
 
     from services.runtime.bus import Bus
 
-    from .stack import SERVICES
+    from .stack import alive_names
 
     cfg = config()
-    wanted = [s for s in (expect.split(",") if expect else SERVICES) if s]
+    wanted = [s for s in (expect.split(",") if expect else alive_names(cfg)) if s]
     try:
-        with Bus(cfg, "hrc-status") as bus:
+        with Bus(cfg, OPERATOR) as bus:
             alive = bus.alive_services(timeout)
     except zenoh.ZError as exc:
         fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}", 1)
@@ -482,6 +521,28 @@ def export(
             fail(f"store unreachable at {cfg.mongo_where}: {str(exc).splitlines()[0]}", 1)
     for coll, n in counts.items():
         print(f"{out / (coll + '.json')}: {n} documents")
+
+
+credentials_app = typer.Typer(help="Credentials of the bus and of a compose deployment.", no_args_is_help=True)
+app.add_typer(credentials_app, name="credentials")
+
+
+@credentials_app.command("compose")
+def credentials_compose(
+    out: Path = typer.Option(Path("/secrets"), help="where the credentials container mounts the volumes"),
+) -> None:
+    """Make what compose.yaml's containers need on first start (passwords, token, PIN, the
+    router's configuration), one volume each; values from the environment (.env) win."""
+    from services.runtime import access
+
+    from .credentials import compose_credentials
+
+    cfg = config()
+    try:
+        lines = compose_credentials(out, dict(os.environ), access.Roster.of(cfg))
+    except (OSError, ValueError) as exc:
+        fail(f"cannot write the credentials under {out}: {exc}", 1)
+    print("\n".join(lines))
 
 
 def main() -> None:

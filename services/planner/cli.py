@@ -9,7 +9,7 @@ GOAL: the authors' goal YAML or our JSON goal, or the name of a goal shipped in 
 (JSON array or JSON lines). Without --durations/--synergies (and --properties) ``solve`` reads the cell's
 model from the store (HRC_MONGO_URL, HRC_MONGO_DB, HRC_CELL) and stores the plan in ``plans``;
 ``--dispatch`` then runs it on the stack (the dispatcher, over Zenoh) until it ends and prints the
-executed makespan from the stored results. Errors exit with status 2 and one line on stderr.
+executed makespan from the dispatcher's record of the run. Errors exit with status 2 and one line on stderr.
 """
 from __future__ import annotations
 
@@ -215,12 +215,13 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
 
     import zenoh
 
+    from services.runtime.access import OPERATOR
     from services.runtime.bus import Bus, BusError, RemoteError
     from services.runtime.lifecycle import Stopped, work_until_stopped
+    from services.runtime.plan_runs import executed_makespan
     from services.runtime.service import stop_event
-    from services.runtime.store import StoreUnavailable
 
-    from .remote import executed_makespan, follow_run, subscribe_events
+    from .remote import follow_run, subscribe_events
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -230,8 +231,8 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             replans.append(ev)
             typer.echo(f"re-planned ({len(replans)})", err=True)
 
-    def follow() -> tuple[dict, int]:
-        with Bus(cfg, "hrc-plan") as bus:
+    def follow() -> tuple[dict, dict]:
+        with Bus(cfg, OPERATOR) as bus:
             events = subscribe_events(bus)
             try:
                 reply = bus.request(bus.key("dispatcher", "plan"), doc, timeout=30)
@@ -248,15 +249,15 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             except TimeoutError as exc:
                 _fail(str(exc))
             try:
-                run = bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"}, timeout=10)
-                return end, int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
-            except BusError:
-                return end, len(replans)
+                return end, bus.request(bus.key("dispatcher", "command"), {"recipe": recipe, "command": "status"},
+                                        timeout=10)
+            except BusError as exc:
+                _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
 
     # SIGTERM, SIGINT or SIGHUP end the command at once; the plan run goes on in the cell.
     stop, submitted = stop_event(), threading.Event()
     try:
-        end, n_replans = work_until_stopped(stop, follow)
+        end, run = work_until_stopped(stop, follow)
     except zenoh.ZError as exc:
         _fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}")
     except Stopped as exc:
@@ -265,10 +266,8 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                                         f"(cancel it with POST /plan-runs/{recipe}/cancel)" if submitted.is_set()
                                         else "the plan was not dispatched"), err=True)
         raise typer.Exit(exc.exit_code)
-    try:
-        makespan, n = executed_makespan(store, recipe)
-    except StoreUnavailable as exc:
-        _unreachable(store, exc)
+    n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
+    makespan, n = executed_makespan(run)
     if end["status"] != "finished":
         _fail(f"plan run {recipe} {end['status']}: {end['reason']}")
     predicted = doc["planner"]["predicted_makespan"]

@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from harness import SAFETY_AREAS, free_port, wait_until
-from services.hrc.stack import SERVICES
+from services.hrc.stack import alive_names
+from services.runtime.access import OPERATOR
 
 HRC = [sys.executable, "-m", "services.hrc.main"]
 GRACE = 5.0       # the supervisor stops services (3 s) then router and docstore (1.5 s)
@@ -107,14 +108,19 @@ def commands():
         c.kill()
 
 
-def alive(env: dict[str, str], names=SERVICES) -> bool:
-    from services.runtime.bus import Bus
+def config(env: dict[str, str]):
     from services.runtime.config import RuntimeConfig
 
-    cfg = RuntimeConfig.from_env({k: v for k, v in env.items() if k.startswith("HRC_") and k != "HRC_TEST_MARK"})
+    return RuntimeConfig.from_env({k: v for k, v in env.items() if k.startswith("HRC_") and k != "HRC_TEST_MARK"})
+
+
+def alive(env: dict[str, str]) -> bool:
+    from services.runtime.bus import Bus
+
+    cfg = config(env)
     try:
-        with Bus(cfg, "stop-test") as bus:
-            return set(names) <= bus.alive_services(0.5)
+        with Bus(cfg, OPERATOR) as bus:
+            return set(alive_names(cfg)) <= bus.alive_services(0.5)
     except Exception:
         return False
 
@@ -140,7 +146,7 @@ def children_starting(cmd: Command) -> None:
 
 
 def services_spawned(cmd: Command) -> None:
-    wait_until(lambda: all(v.get("pid") for v in cmd.state().values()) and set(SERVICES) <= set(cmd.state()), 90,
+    wait_until(lambda: all(v.get("pid") for v in cmd.state().values()) and set(alive_names(config(cmd.env))) <= set(cmd.state()), 90,
                0.05, what="every service spawned")
 
 
