@@ -82,6 +82,9 @@ class Dispatcher:
         self._dirty: dict[str, tuple[Any, dict[str, Any]]] = {}   # recipe -> (store id, document)
         self._running: list[str] | None = None   # the running runs, when changed and not yet written
         self._dirty_lock = threading.Condition()
+        # One writer of the running list at a time (the submit and the write-behind), so that an
+        # older list never lands after a newer one and unlists a run just accepted.
+        self._listing = threading.Lock()
         self._stop = threading.Event()
         self._engine = threading.Thread(target=self._loop, name="engine", daemon=True)
         self._persister = threading.Thread(target=self._persist_loop, name="persister", daemon=True)
@@ -171,7 +174,6 @@ class Dispatcher:
             with self._dirty_lock:
                 batch.update(self._dirty)
                 self._dirty = {}
-                running, self._running = self._running, None
             for recipe, (store_id, doc) in batch.items():
                 try:
                     self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
@@ -182,14 +184,17 @@ class Dispatcher:
                     self._stop.wait(0.5)
                     if self._stop.is_set():
                         return
-            if running is not None:
-                try:
-                    self.store.set_cell_state({"running": running})
-                except st.StoreUnavailable:
-                    with self._dirty_lock:
-                        if self._running is None:
-                            self._running = running
-                            self._dirty_lock.notify()
+            with self._listing:
+                with self._dirty_lock:
+                    running, self._running = self._running, None
+                if running is not None:
+                    try:
+                        self.store.set_cell_state({"running": running})
+                    except st.StoreUnavailable:
+                        with self._dirty_lock:
+                            if self._running is None:
+                                self._running = running
+                                self._dirty_lock.notify()
 
     # -- plan submission and commands --------------------------------------------
     def _properties(self) -> dict[str, dict[str, Any]]:
@@ -221,7 +226,10 @@ class Dispatcher:
         # process, or ended and forgotten).
         try:
             # Listed first: a listed run that is not stored is passed over when resuming.
-            self.store.set_cell_state({"running": self._running_recipes() + [recipe]})
+            with self._listing:
+                self.store.set_cell_state({"running": self._running_recipes() + [recipe]})
+                with self._dirty_lock:
+                    self._running = None  # a list waiting to be written behind is older than this one
             run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
         except st.Duplicate:
             raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None

@@ -63,9 +63,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def processes_of(run: str) -> list[int]:
-    """Live processes whose environment carries this run's mark (children inherit it)."""
-    needle = f"{RUN_MARK}={run}".encode() + b"\0"
+def marked_processes(variable: str, value: str) -> list[int]:
+    """Live processes whose environment has variable=value (children inherit it; a zombie has
+    already exited)."""
+    needle = f"{variable}={value}".encode() + b"\0"
     found = []
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
@@ -78,6 +79,11 @@ def processes_of(run: str) -> list[int]:
         except OSError:
             pass
     return found
+
+
+def processes_of(run: str) -> list[int]:
+    """The live processes of one chaos run."""
+    return marked_processes(RUN_MARK, run)
 
 
 @dataclass

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from harness import SAFETY_AREAS, free_port, wait_until
+from services.hrc.chaos import marked_processes
 from services.hrc.stack import alive_names
 from services.runtime.access import OPERATOR
 
@@ -32,19 +33,7 @@ EXIT_BOUND = 12.0  # s from the signal to the command's exit: the grace, and a l
 
 def marked(mark: str) -> list[int]:
     """Live processes whose environment carries HRC_TEST_MARK=mark."""
-    needle = f"HRC_TEST_MARK={mark}".encode() + b"\0"
-    found = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/environ", "rb") as f:
-                if needle not in f.read():
-                    continue
-            with open(f"/proc/{pid}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] != "Z":  # a zombie is gone for our purpose
-                    found.append(int(pid))
-        except OSError:
-            pass
-    return found
+    return marked_processes("HRC_TEST_MARK", mark)
 
 
 def stack_env(tmp: Path, **extra: str) -> dict[str, str]:

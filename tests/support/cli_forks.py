@@ -21,22 +21,9 @@ import threading
 import time
 import traceback
 
+from services.hrc.chaos import marked_processes
 
 MARK = "HRC_CLI_FORKS_CASE"
-
-
-def marked(value: str) -> list[int]:
-    """Processes whose environment carries MARK=value."""
-    needle = f"{MARK}={value}".encode() + b"\0"
-    found = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/environ", "rb") as f:
-                if needle in f.read():
-                    found.append(int(pid))
-        except OSError:
-            pass
-    return found
 
 
 def run_case(app, case: dict, n: int) -> dict:
@@ -80,7 +67,7 @@ def run_case(app, case: dict, n: int) -> dict:
             break
         time.sleep(0.01)
     elapsed = time.monotonic() - t0
-    left = marked(mark)
+    left = marked_processes(MARK, mark)
     for p in left:
         try:
             os.kill(p, signal.SIGKILL)
