@@ -83,7 +83,8 @@ class Dispatcher:
         self._running: list[str] | None = None   # the running runs, when changed and not yet written
         self._dirty_lock = threading.Condition()
         # One writer of the running list at a time (the submit and the write-behind), so that an
-        # older list never lands after a newer one and unlists a run just accepted.
+        # older list never lands after a newer one and unlists a run just accepted; held by the
+        # write-behind while it writes a batch, which is then neither dirty nor stored.
         self._listing = threading.Lock()
         self._stop = threading.Event()
         self._engine = threading.Thread(target=self._loop, name="engine", daemon=True)
@@ -161,6 +162,13 @@ class Dispatcher:
         return sorted((r.recipe for r in self.runs.values() if r.status == "running"),
                       key=lambda rc: self.runs[rc].t_start)
 
+    def _with_unwritten(self, running: list[str]) -> list[str]:
+        """A list of running runs to store, with every run whose state is not written yet: one
+        that ended is unlisted only once its end is stored, else a dispatcher killed meanwhile
+        would leave it marked running in the store, never resumed. They go first: the newest
+        running run is the last (the HMI shows it). Under _dirty_lock."""
+        return [rc for rc in self._dirty if rc not in running] + running
+
     def _persist_loop(self) -> None:
         while True:
             with self._dirty_lock:
@@ -168,25 +176,25 @@ class Dispatcher:
                     self._dirty_lock.wait()
                 if not self._dirty and self._stop.is_set():
                     return
-                batch, self._dirty = self._dirty, {}
             # Coalesce: a run that changes many times a second is written a few times a second.
             self._stop.wait(self.cfg.dispatcher_persist_interval)
-            with self._dirty_lock:
-                batch.update(self._dirty)
-                self._dirty = {}
-            for recipe, (store_id, doc) in batch.items():
-                try:
-                    self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
-                except st.StoreUnavailable:
-                    with self._dirty_lock:  # keep the newest version and try again shortly
-                        self._dirty.setdefault(recipe, (store_id, doc))
-                    log.warning("store unreachable; plan run state kept in memory", extra={"recipe": recipe})
-                    self._stop.wait(0.5)
-                    if self._stop.is_set():
-                        return
             with self._listing:
                 with self._dirty_lock:
+                    batch, self._dirty = self._dirty, {}
+                for recipe, (store_id, doc) in batch.items():
+                    try:
+                        self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
+                    except st.StoreUnavailable:
+                        with self._dirty_lock:  # keep the newest version and try again shortly
+                            self._dirty.setdefault(recipe, (store_id, doc))
+                        log.warning("store unreachable; plan run state kept in memory", extra={"recipe": recipe})
+                        self._stop.wait(0.5)
+                        if self._stop.is_set():
+                            return
+                with self._dirty_lock:
                     running, self._running = self._running, None
+                    if running is not None:
+                        running = self._with_unwritten(running)
                 if running is not None:
                     try:
                         self.store.set_cell_state({"running": running})
@@ -227,9 +235,14 @@ class Dispatcher:
         try:
             # Listed first: a listed run that is not stored is passed over when resuming.
             with self._listing:
-                self.store.set_cell_state({"running": self._running_recipes() + [recipe]})
                 with self._dirty_lock:
-                    self._running = None  # a list waiting to be written behind is older than this one
+                    running = self._running_recipes() + [recipe]
+                    listed = self._with_unwritten(running)
+                self.store.set_cell_state({"running": listed})
+                with self._dirty_lock:
+                    # A list waiting to be written behind is older than this one; the runs this
+                    # one lists only until their end is stored are unlisted behind.
+                    self._running = running if listed != running else None
             run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
         except st.Duplicate:
             raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None

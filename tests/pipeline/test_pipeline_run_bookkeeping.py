@@ -68,3 +68,25 @@ def test_a_run_accepted_just_after_another_ended_is_resumed_by_a_restarted_dispa
     procs["dispatcher"].kill9()
     procs["dispatcher"].start()
     assert events.wait_for("r-next", timeout=60)["event"] == "finished"
+
+
+def test_a_run_that_ended_is_unlisted_only_once_its_end_is_stored(pipeline, start, cfg):
+    """A run aborted, the next one accepted and the dispatcher killed, all within the write-behind
+    window: the next run's acceptance had unlisted the aborted run before its end was stored, so
+    the store showed it running for ever, all its tasks pending. Now it stays listed until then,
+    and the restarted dispatcher resumes it to its end again."""
+    bus, events, procs = pipeline
+    procs["executor"].stop()
+    start(procs["executor"].argv, {**procs["executor"].env, "SCRIPTED_FAIL": '["r-aborts/r1/0"]',
+                                   "SCRIPTED_DURATIONS": '{"pick_white_box": 8}'}, "failing")
+    wait_alive(bus, SCRIPTED_ALIVE)
+    submit(bus, {"recipe": "r-aborts", "tasks": [{"id": "r1", "name": "pick_orange_box", "agent": ROBOT}]})
+    assert events.wait_for("r-aborts")["event"] == "aborted"
+    submit(bus, {"recipe": "r-then", "tasks": [{"id": "h1", "name": "pick_white_box", "agent": HUMAN}]})
+    procs["dispatcher"].kill9()  # within PERSIST of the abort: its end is not stored yet
+    procs["dispatcher"].start()
+    with Store(cfg) as store:
+        wait_until(lambda: (store.get("plan_runs", "r-aborts") or {}).get("status") == "aborted", 30,
+                   what="the aborted run's end stored")
+        assert store.get("plan_runs", "r-aborts")["reason"] == "task r1 failed: scripted failure"
+    assert events.wait_for("r-then", timeout=60)["event"] == "finished"
