@@ -47,7 +47,7 @@ from services.runtime import store as st
 from services.runtime.access import AUDITOR, OPERATOR
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
-from services.runtime.lifecycle import Stopped, check
+from services.runtime.lifecycle import check
 
 from .stack import alive_names
 

@@ -15,7 +15,6 @@ import logging
 import threading
 from collections import OrderedDict
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 from services.runtime import store as st

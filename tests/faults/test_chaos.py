@@ -14,9 +14,11 @@ import time
 
 import pytest
 
-from harness import REPO, free_port
+from harness import REPO
 from services.hrc import chaos
+from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
+from services.task_manager import journal_path
 from services.statistics import fit
 
 
@@ -33,7 +35,8 @@ def result(recipe, task, attempt, outcome=1, t=0.0, agent="ur5_on_guide", name="
             "t_start": t, "t_end": t + 5.0, "idempotency_key": f"{recipe}/{task}/{attempt}"}
 
 
-def test_audit_finds_what_was_lost_duplicated_or_left_unexplained(cfg):
+def test_audit_finds_what_was_lost_duplicated_or_left_unexplained(stack_env, tmp_path):
+    cfg = RuntimeConfig.from_env({**stack_env, "HRC_DATA_DIR": str(tmp_path)})
     with Store(cfg) as store:
         store.ensure_indexes()
         done = {"status": "finished", "attempt": 0}
@@ -48,6 +51,13 @@ def test_audit_finds_what_was_lost_duplicated_or_left_unexplained(cfg):
         assert a.duplicate_successes == ["r2/a"] and a.duplicate_keys == 0
         assert a.unexplained == ["r3: aborted"]
         assert not a.statistics_equal and not a.passed  # nothing computed yet
+        # r1/b/0 in the task manager's journal, not stored yet: late, not lost (yet not passed)
+        journal = journal_path(cfg.data_dir, cfg.cell)
+        journal.parent.mkdir(parents=True)
+        journal.write_text(json.dumps({"result": result("r1", "b", 0)}) + "\n")
+        a = chaos.audit(cfg, observer, plans=3, converge_timeout=0)
+        assert a.late == ["r1/b/0"] and a.lost_told == [] and a.lost_reported == ["r9/x/0"] and not a.passed
+        journal.unlink()
         offline = fit(store.find("task_results"), "paper")
         store.replace_all("task_durations", offline.task_durations)
         store.replace_all("task_synergies", offline.task_synergies)
