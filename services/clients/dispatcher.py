@@ -6,11 +6,13 @@ It and the dispatcher are the only code that knows its doors (services/runtime/c
 from __future__ import annotations
 
 import queue
+import threading
 import time
 from typing import Any, Callable
 
 from services.runtime import contract
 from services.runtime.bus import Bus, BusError
+from services.runtime.lifecycle import check
 
 TERMINAL = ("finished", "aborted", "cancelled")
 
@@ -50,15 +52,17 @@ class DispatcherClient:
         return self.bus.request(contract.DISPATCHER_COMMAND, {"recipe": recipe, "command": command, **extra}, timeout,
                                 cell=self.cell)
 
-    def follow(self, recipe: str, timeout: float,
-               on_event: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-        """Until the run ends: {status, reason}; TimeoutError if it does not within timeout.
-        Events can be lost (a router restart), so the dispatcher is asked for the run's status
-        whenever no event came for a few seconds."""
+    def follow(self, recipe: str, timeout: float, on_event: Callable[[dict[str, Any]], None] | None = None,
+               stop: threading.Event | None = None) -> dict[str, Any]:
+        """Until the run ends: {status, reason}; TimeoutError if it does not within timeout, and
+        lifecycle.Stopped once `stop` is set (a command told to stop). Events can be lost (a router
+        restart), so the dispatcher is asked for the run's status whenever no event came for a
+        few seconds."""
         if self.events is None:
             raise RuntimeError("DispatcherClient(watch=True) is needed to follow runs")
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            check(stop)
             try:
                 ev = self.events.get(timeout=min(3.0, max(0.05, deadline - time.monotonic())))
             except queue.Empty:
@@ -77,14 +81,14 @@ class DispatcherClient:
                 return {"status": ev["event"], "reason": ev.get("reason", "")}
         raise TimeoutError(f"plan run {recipe} did not end within {timeout:g} s")
 
-    def run(self, plan: dict[str, Any], timeout: float) -> dict[str, Any]:
+    def run(self, plan: dict[str, Any], timeout: float, stop: threading.Event | None = None) -> dict[str, Any]:
         """Submit and follow until it finished; RunFailed if it aborted, was cancelled or took
         longer than timeout. Returns the run's plan_run document."""
         reply = self.submit(plan)
         if not reply.get("accepted"):
             raise RunFailed(f"the dispatcher did not accept {plan['recipe']}: {reply}")
         try:
-            end = self.follow(plan["recipe"], timeout)
+            end = self.follow(plan["recipe"], timeout, stop=stop)
         except TimeoutError as exc:
             raise RunFailed(str(exc)) from None
         if end["status"] != "finished":

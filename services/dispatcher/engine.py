@@ -82,6 +82,10 @@ class Dispatcher:
         self._dirty: dict[str, tuple[Any, dict[str, Any]]] = {}   # recipe -> (store id, document)
         self._running: list[str] | None = None   # the running runs, when changed and not yet written
         self._dirty_lock = threading.Condition()
+        # One writer of the running list at a time (the submit and the write-behind), so that an
+        # older list never lands after a newer one and unlists a run just accepted; held by the
+        # write-behind while it writes a batch, which is then neither dirty nor stored.
+        self._listing = threading.Lock()
         self._stop = threading.Event()
         self._engine = threading.Thread(target=self._loop, name="engine", daemon=True)
         self._persister = threading.Thread(target=self._persist_loop, name="persister", daemon=True)
@@ -158,6 +162,13 @@ class Dispatcher:
         return sorted((r.recipe for r in self.runs.values() if r.status == "running"),
                       key=lambda rc: self.runs[rc].t_start)
 
+    def _with_unwritten(self, running: list[str]) -> list[str]:
+        """A list of running runs to store, with every run whose state is not written yet: one
+        that ended is unlisted only once its end is stored, else a dispatcher killed meanwhile
+        would leave it marked running in the store, never resumed. They go first: the newest
+        running run is the last (the HMI shows it). Under _dirty_lock."""
+        return [rc for rc in self._dirty if rc not in running] + running
+
     def _persist_loop(self) -> None:
         while True:
             with self._dirty_lock:
@@ -165,31 +176,33 @@ class Dispatcher:
                     self._dirty_lock.wait()
                 if not self._dirty and self._stop.is_set():
                     return
-                batch, self._dirty = self._dirty, {}
             # Coalesce: a run that changes many times a second is written a few times a second.
             self._stop.wait(self.cfg.dispatcher_persist_interval)
-            with self._dirty_lock:
-                batch.update(self._dirty)
-                self._dirty = {}
-                running, self._running = self._running, None
-            for recipe, (store_id, doc) in batch.items():
-                try:
-                    self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
-                except st.StoreUnavailable:
-                    with self._dirty_lock:  # keep the newest version and try again shortly
-                        self._dirty.setdefault(recipe, (store_id, doc))
-                    log.warning("store unreachable; plan run state kept in memory", extra={"recipe": recipe})
-                    self._stop.wait(0.5)
-                    if self._stop.is_set():
-                        return
-            if running is not None:
-                try:
-                    self.store.set_cell_state({"running": running})
-                except st.StoreUnavailable:
-                    with self._dirty_lock:
-                        if self._running is None:
-                            self._running = running
-                            self._dirty_lock.notify()
+            with self._listing:
+                with self._dirty_lock:
+                    batch, self._dirty = self._dirty, {}
+                for recipe, (store_id, doc) in batch.items():
+                    try:
+                        self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
+                    except st.StoreUnavailable:
+                        with self._dirty_lock:  # keep the newest version and try again shortly
+                            self._dirty.setdefault(recipe, (store_id, doc))
+                        log.warning("store unreachable; plan run state kept in memory", extra={"recipe": recipe})
+                        self._stop.wait(0.5)
+                        if self._stop.is_set():
+                            return
+                with self._dirty_lock:
+                    running, self._running = self._running, None
+                    if running is not None:
+                        running = self._with_unwritten(running)
+                if running is not None:
+                    try:
+                        self.store.set_cell_state({"running": running})
+                    except st.StoreUnavailable:
+                        with self._dirty_lock:
+                            if self._running is None:
+                                self._running = running
+                                self._dirty_lock.notify()
 
     # -- plan submission and commands --------------------------------------------
     def _properties(self) -> dict[str, dict[str, Any]]:
@@ -221,7 +234,15 @@ class Dispatcher:
         # process, or ended and forgotten).
         try:
             # Listed first: a listed run that is not stored is passed over when resuming.
-            self.store.set_cell_state({"running": self._running_recipes() + [recipe]})
+            with self._listing:
+                with self._dirty_lock:
+                    running = self._running_recipes() + [recipe]
+                    listed = self._with_unwritten(running)
+                self.store.set_cell_state({"running": listed})
+                with self._dirty_lock:
+                    # A list waiting to be written behind is older than this one; the runs this
+                    # one lists only until their end is stored are unlisted behind.
+                    self._running = running if listed != running else None
             run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
         except st.Duplicate:
             raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None
@@ -463,6 +484,13 @@ class Dispatcher:
         ts.update(t_start=fb.get("t_start"), t_end=fb.get("t_end"))
         if fb.get("t_end") is not None and fb.get("idempotency_key") and fb["idempotency_key"] not in run.stored:
             run.unstored.add(fb["idempotency_key"])  # the attempt ran: its result is being stored
+        if run.status != "running":
+            # The answer to the cancel of a run that ended (failed: plan aborted): recorded, but it
+            # decides nothing, least of all a second end with itself as the reason.
+            ok = fb["status"] == "finished" and fb.get("outcome", 1) == 1
+            ts.update(status="finished" if ok else "failed", **({} if ok else {"reason": fb.get("reason") or ""}))
+            self._save(run)
+            return
         if fb["status"] == "finished" and fb.get("outcome", 1) == 1:
             ts["status"] = "finished"
             self._advance(run, finished=tid)

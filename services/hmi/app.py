@@ -93,7 +93,7 @@ def create_app(cfg: HmiConfig) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         broadcaster.bind(asyncio.get_running_loop())
-        bus = busmod.Bus(cfg, hmi_identity(cfg.hmi_agent))
+        bus = busmod.Bus(cfg, hmi_identity(cfg.hmi_agent), wait=30.0)  # the router may be restarting, as for every service
         app.state.bus = bus
 
         me = cfg.hmi_agent

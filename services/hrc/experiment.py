@@ -8,13 +8,15 @@ recomputes, and the learned durations and synergies are printed and written out.
 from __future__ import annotations
 
 import base64
+import logging
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
@@ -22,9 +24,12 @@ from rich.table import Table
 from services.clients import DispatcherClient, PlannerClient, RunFailed, StatisticsClient
 from services.runtime import plan_runs
 from services.runtime import store as st
-from services.runtime.bus import Bus
+from services.runtime.bus import Bus, NoReply, RemoteError
 from services.runtime.config import RuntimeConfig
+from services.runtime.lifecycle import check
 from services.runtime.synergy_matrix import synergy_matrix
+
+log = logging.getLogger("experiment")
 
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
 # (pick, place, count) per agent: the ETFA goal
@@ -97,23 +102,75 @@ def goal_task_properties() -> list[dict[str, Any]]:
     return [{"name": n, "type": n.split("_")[0], "agent": a, "goal": []} for n, a in agents.items()]
 
 
+# s a campaign keeps trying a step that fails for a passing reason (a service restarting, the
+# store or the router away for a moment) before it gives up with that reason
+RETRY_FOR = 120.0
+
+
+def retrying(stop, what: str, fn, timeout: float = RETRY_FOR):
+    """fn() again while it fails for a passing reason: nobody answered (the service is being
+    restarted), the store is unreachable or paused, the router is away. A long campaign
+    outlives such moments; RuntimeError naming `what` after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        check(stop)
+        try:
+            return fn()
+        except RemoteError as exc:
+            if exc.code != "unavailable" or time.monotonic() > deadline:
+                raise
+            why = exc.reason
+        except (NoReply, st.StoreUnavailable, zenoh.ZError) as exc:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{what}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+            why = type(exc).__name__
+        log.info("retrying", extra={"step": what, "cause": why})
+        if stop is not None:
+            stop.wait(0.5)
+        else:
+            time.sleep(0.5)
+
+
+def submit_plan(dispatcher: DispatcherClient, plan: dict[str, Any], stop=None) -> None:
+    """Hand a plan to the dispatcher, again if no reply came: a dispatcher restarted meanwhile
+    resumes it from the store and answers `resumed`, or, once it ran to its end, says it exists."""
+    tries = 0
+
+    def attempt():
+        nonlocal tries
+        tries += 1
+        try:
+            return dispatcher.submit(plan)
+        except RemoteError as exc:
+            if exc.code == "conflict" and tries > 1:  # ours, from an attempt whose reply was lost
+                return {"recipe": plan["recipe"], "accepted": True, "resumed": True}
+            raise
+
+    reply = retrying(stop, f"submitting plan {plan['recipe']}", attempt)
+    if not reply.get("accepted"):
+        raise RuntimeError(f"the dispatcher did not accept {plan['recipe']}: {reply}")
+
+
 def run_random_plans(bus: Bus, rng: random.Random, prefix: str, count: int, plan_timeout: float) -> None:
     """Run `count` random plans one after the other in the bus's cell (recipes prefix-000, …)."""
     dispatcher = DispatcherClient(bus, watch=True)
     for k in range(count):
-        run_plan(dispatcher, random_plan(rng, f"{prefix}-{k:03d}"), plan_timeout)
+        plan = random_plan(rng, f"{prefix}-{k:03d}")
+        status, reason = run_plan(dispatcher, plan, plan_timeout)
+        if status != "finished":
+            raise RunFailed(f"plan {plan['recipe']} {status}: {reason}")
 
 
-def run_plan(dispatcher: DispatcherClient, plan: dict[str, Any], timeout: float) -> dict[str, Any]:
-    """Run a plan to its end: its plan_run; RunFailed (with a hint for the usual cause of a run
-    that never ends) if it did not finish."""
+def run_plan(dispatcher: DispatcherClient, plan: dict[str, Any], timeout: float, stop=None) -> tuple[str, str]:
+    """Submit a plan and follow it to its end: (status, reason), finished, aborted or cancelled;
+    RuntimeError if it took longer than timeout."""
+    submit_plan(dispatcher, plan, stop)
     try:
-        return dispatcher.run(plan, timeout)
-    except RunFailed as exc:
-        if "did not end" in str(exc):
-            raise RunFailed(f"{exc}; is the HMI in simulation mode (HRC_HMI_MODE=simulation) and the executor "
-                            f"running?") from None
-        raise
+        end = dispatcher.follow(plan["recipe"], timeout, stop=stop)
+    except TimeoutError as exc:
+        raise RuntimeError(f"{exc}; is the HMI in simulation mode (HRC_HMI_MODE=simulation) and the executor "
+                           f"running?") from None
+    return end["status"], end["reason"]
 
 
 STRATEGIES = ("random", "designed")
@@ -133,14 +190,20 @@ class Campaign:
     curve: list[dict[str, Any]] | None = None
     choice_seconds: list[float] | None = None
     stopped: str = "plans"                  # "plans", "budget" or "target"
+    ended: dict[str, tuple[str, str]] = field(default_factory=dict)   # recipe -> (status, reason)
+
+    @property
+    def not_finished(self) -> dict[str, tuple[str, str]]:
+        return {r: e for r, e in self.ended.items() if e[0] != "finished"}
 
 
 def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed: int, console: Console,
                  method: str = "paper", plan_timeout: float = 300.0, strategy: str = "random",
-                 target_stderr: float | None = None, criterion: str = "A") -> Campaign:
+                 target_stderr: float | None = None, criterion: str = "A", stop=None) -> Campaign:
     """Run up to `plans` learning plans: random (the authors') or designed (each the most informative for
     the cell model after the plans before it); with target_stderr, stop once every coefficient's std_err
-    is at most that."""
+    is at most that. A plan that aborts (a task failed) is recorded with its reason and the campaign
+    goes on; steps that fail for a passing reason (a service restarting) are retried."""
     from services.statistics.convergence import curve_point
 
     if strategy not in STRATEGIES:
@@ -157,10 +220,11 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     model_docs: list[dict[str, Any]] = []
     timings: list[dict[str, Any]] = []
     stopped = "budget" if strategy == "designed" else "plans"
+    ended: dict[str, tuple[str, str]] = {}
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    stored_before = store.result_count()
+    stored_before = retrying(stop, "counting results", store.result_count)
     with Progress(*columns, console=console, transient=False) as progress:
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
@@ -170,17 +234,22 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
                 choice.append(seconds)
             else:
                 plan = random_plan(rng, recipe)
-            run = run_plan(dispatcher, plan, plan_timeout)
-            stored = store.result_count() - stored_before  # a finished run's results are all stored
+            ended[recipe] = run_plan(dispatcher, plan, plan_timeout, stop)
+            if ended[recipe][0] != "finished":
+                progress.console.print(f"plan {recipe} {ended[recipe][0]}: {ended[recipe][1]}")
+            # a run ends once its results are stored
+            stored = retrying(stop, "counting results", lambda: store.result_count() - stored_before)
             status = f"results stored: {stored}"
             if strategy == "designed":  # the run's task times, for the idle gaps (the dispatcher's status)
+                run = retrying(stop, "reading the run", lambda: dispatcher.status(recipe))
                 agent_of = {t["id"]: t["agent"] for t in plan["tasks"]}
                 timings += [{"recipe": recipe, "agent": agent_of[i], "t_start": ts["t_start"], "t_end": ts["t_end"]}
                             for i, ts in (run.get("tasks") or {}).items()
                             if i in agent_of and ts.get("t_start") is not None and ts.get("t_end") is not None]
             if follow:
-                statistics.recompute({"method": method})
-                model_docs = store.find(st.CELL_MODEL, projection={"_id": 0, "cell": 0})  # one document per task
+                retrying(stop, "recomputing the statistics", lambda: statistics.recompute({"method": method}))
+                model_docs = retrying(stop, "reading the cell model",  # one document per task
+                                      lambda: store.find(st.CELL_MODEL, projection={"_id": 0, "cell": 0}))
                 point = curve_point(model_docs, None, stored)
                 point["unknown"] += max(0, COEFFICIENTS - point["coefficients"])  # pairs not seen together yet
                 curve.append({**point, "plans": k + 1})
@@ -193,10 +262,21 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
                 break
     wall = time.monotonic() - t0
     results = stored
-    reply = statistics.recompute({"method": method})
-    return Campaign(recipes, wall, results, store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
-                    store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0}), reply, strategy,
-                    curve if follow else None, choice or None, stopped)
+    reply = retrying(stop, "recomputing the statistics", lambda: statistics.recompute({"method": method}))
+    durations, synergies = retrying(stop, "reading the statistics", lambda: (
+        store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
+        store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0})))
+    return Campaign(recipes, wall, results, durations, synergies, reply, strategy, curve if follow else None,
+                    choice or None, stopped, ended)
+
+def ended_summary(camp: Campaign) -> str:
+    """'48 finished, 2 aborted (task r3_pick_blue_box failed: …; …)'."""
+    counts: dict[str, int] = {}
+    for status, _ in camp.ended.values():
+        counts[status] = counts.get(status, 0) + 1
+    text = ", ".join(f"{n} {status}" for status, n in sorted(counts.items(), key=lambda kv: kv[0] != "finished"))
+    reasons = sorted({reason for status, reason in camp.not_finished.values()})
+    return text + (f" ({'; '.join(reasons)})" if reasons else "")
 
 
 def matrix_table(synergies, agent: str, other: str) -> Table:
@@ -223,20 +303,22 @@ def durations_table(durations) -> Table:
 
 
 def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp: Campaign, plans: int,
-                  seed: int) -> list[str]:
+                  seed: int, stop=None) -> list[str]:
     """Collections, charts and report.md in `out`; returns the Fig. 5 violations it reports."""
     from services.statistics import FIG5_FINDING, fig5_violations
 
     from .exchange import export_cell
 
     out.mkdir(parents=True, exist_ok=True)
-    export_cell(store, out, cfg.cell, [st.TASK_DURATIONS, st.TASK_SYNERGIES])
+    retrying(stop, "exporting the statistics",
+             lambda: export_cell(store, out, cfg.cell, [st.TASK_DURATIONS, st.TASK_SYNERGIES]))
+    first = next((r for r in camp.recipes if camp.ended.get(r, ("finished",))[0] == "finished"), camp.recipes[0])
     charts = {"durations.png": {"kind": "durations"}, "synergy_bars.png": {"kind": "synergy_bars"},
               f"synergy_heatmap_{ROBOT}.png": {"kind": "synergy_heatmap", "agent": ROBOT, "concurrent_agent": HUMAN},
               f"synergy_heatmap_{HUMAN}.png": {"kind": "synergy_heatmap", "agent": HUMAN, "concurrent_agent": ROBOT},
-              "timeline_first_plan.png": {"kind": "timeline", "recipe": camp.recipes[0]}}
+              "timeline_first_plan.png": {"kind": "timeline", "recipe": first}}
     for name, req in charts.items():
-        reply = StatisticsClient(bus).chart(req)
+        reply = retrying(stop, f"drawing {name}", lambda: StatisticsClient(bus).chart(req))
         (out / name).write_bytes(base64.b64decode(reply["data"]))
     convergence = None
     if len(camp.recipes) >= 2:  # every learning campaign of the cell against the longest, refitted plan by plan
@@ -245,8 +327,9 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
         convergence = "convergence.png"
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
     lines = [f"# Learning run: {len(camp.recipes)} {camp.strategy} plans (seed {seed})", "",
-             f"- cell `{cfg.cell}`, {len(camp.recipes)} plans, {camp.results} results stored "
-             f"(expected {len(camp.recipes) * TASKS_PER_PLAN}), campaign {camp.wall:.1f} s wall"
+             f"- cell `{cfg.cell}`, {len(camp.recipes)} plans ({ended_summary(camp)}), {camp.results} results "
+             f"stored (expected {len(camp.recipes) * TASKS_PER_PLAN} if every plan finished), campaign "
+             f"{camp.wall:.1f} s wall"
              + ("" if camp.strategy == "random" else f"; stopped at the {camp.stopped}")
              + (f"; plan choice {max(camp.choice_seconds):.2f} s at most" if camp.choice_seconds else ""),
              f"- statistics: method `{camp.recompute['method']}`, {camp.recompute['durations']} durations, "
@@ -290,6 +373,26 @@ def fmt_value(x: float | None) -> str:
 
 COMPARE_MODES = ("baseline", "synergy")
 MOSAIC_GOAL = Path(__file__).resolve().parents[1] / "planner" / "goals" / "mosaic24.yaml"
+
+
+def read_compare_goal(path: Path) -> str:
+    """The goal file's text, checked as the planner service will check it against the simulated
+    cell's tasks, so a bad goal is refused before any stack starts (PlanningError)."""
+    from services.planner.errors import PlanningError
+    from services.planner.goal import goal_from_dict, parse_goal_text, task_properties_from_documents
+    from services.runtime.files import InputFileError, read_text
+    from sim.cell import build_catalogue
+
+    try:
+        text = read_text(path)
+    except InputFileError as exc:
+        raise PlanningError(str(exc)) from None
+    props = task_properties_from_documents(s.to_properties() for s in build_catalogue(ROBOT, HUMAN).values())
+    try:
+        goal_from_dict(parse_goal_text(text, str(path)), props)
+    except PlanningError as exc:
+        raise PlanningError(exc if str(exc).startswith(str(path)) else f"{path}: {exc}") from None
+    return text
 
 
 @dataclass
@@ -350,12 +453,13 @@ def goal_name(path: Path) -> str:
 
 def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, time_limit: float, console: Console,
                    goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0,
-                   goal: str = "mosaic-24", model: str = "cell_model") -> Comparison:
+                   goal: str = "mosaic-24", model: str = "paper", stop=None) -> Comparison:
     """Plan the goal in both modes with the planner service, then run the two plans alternately."""
     plans = {}
     for mode in COMPARE_MODES:
-        plans[mode] = PlannerClient(bus).solve({"goal": goal_text, "mode": mode, "time_limit": time_limit,
-                                                "seed": seed, "replan": replan, "model": model})
+        request = {"goal": goal_text, "mode": mode, "time_limit": time_limit, "seed": seed, "replan": replan,
+                   "model": model}
+        plans[mode] = retrying(stop, f"planning the {mode} plan", lambda: PlannerClient(bus).solve(request))
         p = plans[mode]["planner"]
         pred = p.get("prediction")
         console.print(f"{mode} plan {plans[mode]['plan_id']}: predicted makespan "
@@ -374,8 +478,11 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
         for k in range(runs):
             for mode in COMPARE_MODES:  # alternately, so slow drifts of the cell hit both alike
                 recipe = f"cmp-{stamp}-{mode}-{k:03d}"
-                run = run_plan(dispatcher, {**plans[mode], "recipe": recipe}, plan_timeout)
+                status, reason = run_plan(dispatcher, {**plans[mode], "recipe": recipe}, plan_timeout, stop)
+                if status != "finished":
+                    raise RunFailed(f"plan {recipe} {status}: {reason}")
                 recipes[mode].append(recipe)
+                run = retrying(stop, "asking the dispatcher for the makespan", lambda: dispatcher.status(recipe))
                 executed[mode].append(executed_makespan(run))
                 progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
     return Comparison(plans, recipes, executed, time.monotonic() - t0, goal)

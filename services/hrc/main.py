@@ -86,11 +86,13 @@ def router() -> None:
 
 
 def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: bool, extra_env: dict[str, str],
-           component_env: dict[str, dict[str, str]] | None = None):
-    """A supervisor for the stack, its children started; exits with a clear line if it cannot.
-    Every identity's bus credentials are made on first start (the router and the services read
-    them from the credentials folder)."""
+           stop, component_env: dict[str, dict[str, str]] | None = None):
+    """A supervisor for the stack, its children started; exits with a clear line if it cannot,
+    raises Stopped (its children stopped) if a signal comes meanwhile. Every identity's bus
+    credentials are made on first start (the router and the services read them from the
+    credentials folder)."""
     from services.runtime import access
+    from services.runtime.lifecycle import Stopped
 
     from . import stack
     from .supervisor import Supervisor
@@ -107,23 +109,30 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
         c.env.update((component_env or {}).get(c.name, {}))
     data = Path(cfg.data_dir)
     sup = Supervisor(comps, data / "logs", data / "stack.json")
+    # before the start, which a signal may interrupt
+    err.print(f"stack starting: {', '.join(c.name for c in comps if not c.infra)} (logs in {data / 'logs'}, "
+              f"bus credentials in {cfg.credentials_path})")
     try:
-        sup.start()
+        sup.start(stop=stop)
+    except Stopped:
+        sup.stop()
+        raise
     except RuntimeError as exc:
         sup.stop()
         fail(str(exc), 1)
-    err.print(f"stack starting: {', '.join(c.name for c in comps if not c.infra)} (logs in {data / 'logs'}, "
-              f"bus credentials in {cfg.credentials_path})")
     return sup
 
 
-def _wait_alive(cfg: RuntimeConfig, names, sup, stop, timeout: float = 60.0) -> None:
+def _wait_alive(cfg: RuntimeConfig, names, stop, timeout: float = 60.0) -> None:
+    """Until every service's liveliness token is there (run it under work_until_stopped, whose
+    thread restarts a child that dies meanwhile)."""
     from services.runtime.bus import Bus
+    from services.runtime.lifecycle import check
 
     deadline = time.monotonic() + timeout
-    with Bus(cfg, OPERATOR) as bus:
-        while not stop.is_set():
-            sup.poll()
+    with Bus(cfg, OPERATOR, wait=timeout, stop=stop) as bus:
+        while True:
+            check(stop)
             missing = set(names) - bus.alive_services(0.5)
             if not missing:
                 return
@@ -139,6 +148,7 @@ def up(
     import_path: Optional[Path] = typer.Option(None, "--import", help="once the stack is up, import this mongoexport file or folder"),
 ) -> None:
     """Start the whole stack as child processes; restart any that dies; Ctrl-C stops all."""
+    from services.runtime.lifecycle import Stopped, work_until_stopped
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
@@ -149,21 +159,41 @@ def up(
     unknown = [n for n in names if n not in stack.SERVICES]
     if unknown:
         fail(f"unknown service(s): {', '.join(unknown)}; known: {', '.join(stack.SERVICES)}")
+    docs = _import_files(import_path) if import_path is not None else None  # a bad file: before any child
     setup_logging("supervisor", cfg.log_level)
     pins = {}
     if "hmi" in names and not os.environ.get("HRC_HMI_PIN") and os.environ.get("HRC_HMI_MODE", "operator") == "operator":
         pins = _hmi_pins(cfg)
     stop = stop_event()
-    sup = _stack(cfg, names, router, docstore, {}, {identity: {"HRC_HMI_PIN": pin} for identity, pin in pins.items()})
     try:
-        if import_path is not None:
-            _import_when_up(cfg, import_path, stop, sup)
+        sup = _stack(cfg, names, router, docstore, {}, stop,
+                     {identity: {"HRC_HMI_PIN": pin} for identity, pin in pins.items()})
+    except Stopped:
+        return
+    try:
+        if docs is not None:
+            work_until_stopped(stop, lambda: _import_when_up(cfg, docs, stop), sup)
         err.print("Ctrl-C stops the stack")
         sup.run(stop)
-    except (RuntimeError, ValueError) as exc:  # an unusable import file, a store that never came
+    except Stopped:
+        pass  # the usual end of `hrc up`
+    except (RuntimeError, ValueError) as exc:  # a store that never came
         sup.stop()
         fail(str(exc), 1)
     sup.stop()
+
+
+def _import_files(path: Path, collection: str | None = None, skip_invalid: bool = False):
+    """The documents of a mongoexport file or folder, every file read and validated before any
+    store or stack is touched (exit 2 with one line if one is unusable)."""
+    from services.runtime.extjson import ExtJsonError
+
+    from .exchange import ImportError_, load_import
+
+    try:
+        return load_import(path, collection, skip_invalid)
+    except (ImportError_, ExtJsonError) as exc:
+        fail(str(exc))
 
 
 def _hmi_pins(cfg: RuntimeConfig) -> dict[str, str]:
@@ -184,15 +214,16 @@ def _hmi_pins(cfg: RuntimeConfig) -> dict[str, str]:
     return pins
 
 
-def _import_when_up(cfg: RuntimeConfig, path: Path, stop, sup) -> None:
+def _import_when_up(cfg: RuntimeConfig, loaded, stop) -> None:
+    from services.runtime.lifecycle import check
     from services.runtime.store import Store
 
-    from .exchange import import_path
+    from .exchange import write_import
 
     with Store(cfg) as store:
         deadline = time.monotonic() + 30
-        while not stop.is_set():
-            sup.poll()
+        while True:
+            check(stop)
             try:
                 store.ensure_indexes()
                 break
@@ -200,15 +231,14 @@ def _import_when_up(cfg: RuntimeConfig, path: Path, stop, sup) -> None:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"store at {cfg.mongo_where} not reachable for the import")
                 stop.wait(0.2)
-        for r in import_path(store, path, None, cfg.cell):
+        for r in write_import(store, loaded, cfg.cell):
             err.print(f"imported {r.collection}: {r.new} new, {r.present} already present")
     err.print(f"REST API: http://127.0.0.1:{os.environ.get('HRC_API_PORT', '8000')}/docs, "
               f"HMI: http://127.0.0.1:{os.environ.get('HRC_HMI_PORT', '8080')}/")
 
 
-def _simulated_stack(cfg: RuntimeConfig, console, stop):
-    """The running stack if every service is alive (None), else a new one whose HMI forwards
-    human tasks to the simulated human, returned once every service is alive."""
+def _stack_running(cfg: RuntimeConfig) -> bool:
+    """Whether every service of a stack is alive on the configured router."""
     import zenoh
 
     from services.runtime.bus import Bus
@@ -217,27 +247,37 @@ def _simulated_stack(cfg: RuntimeConfig, console, stop):
 
     try:
         with Bus(cfg, OPERATOR) as bus:
-            running = set(stack.alive_names(cfg)) <= bus.alive_services(1.0)
+            return set(stack.alive_names(cfg)) <= bus.alive_services(1.0)
     except zenoh.ZError:  # no router: no stack yet
-        running = False
-    if running:
-        console.print("using the running stack (its HMI must be in simulation mode)")
-        return None
-    sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""})
+        return False
+
+
+def _simulated_stack(cfg: RuntimeConfig, stop):
+    """A new stack whose HMI forwards human tasks to the simulated human, returned once every
+    service is alive; stopped again if that fails or a signal comes meanwhile."""
+    from services.runtime.lifecycle import work_until_stopped
+
+    from . import stack
+
+    sup = _stack(cfg, stack.SERVICES, True, True, {"HRC_HMI_MODE": "simulation", "HRC_HMI_PIN": ""}, stop)
     try:
-        _wait_alive(cfg, stack.alive_names(cfg), sup, stop)
-    except RuntimeError as exc:
+        work_until_stopped(stop, lambda: _wait_alive(cfg, stack.alive_names(cfg), stop), sup)
+    except BaseException as exc:
         sup.stop()
-        fail(str(exc), 1)
+        if isinstance(exc, RuntimeError) and not isinstance(exc, typer.Exit):
+            fail(str(exc), 1)
+        raise
     return sup
 
 
 @contextmanager
 def _experiment_stack():
     """What both experiment commands run in: the config, quiet logging, the stop signal, a
-    console and the simulated stack (a new one is stopped at the end); a failed run ends with
-    one readable line."""
+    console and the simulated stack (the running one, else a new one, stopped at the end); a
+    failed run ends with one readable line. Their work runs under work_until_stopped, so the
+    stack's children are restarted while it runs and a signal stops everything from any phase."""
     from services.runtime.bus import BusError, RemoteError
+    from services.runtime.lifecycle import Stopped
     from services.runtime.log import setup_logging
     from services.runtime.service import stop_event
 
@@ -245,9 +285,15 @@ def _experiment_stack():
     setup_logging("experiment", "WARNING")
     stop = stop_event()
     console = Console()
-    sup = _simulated_stack(cfg, console, stop)
+    own = not _stack_running(cfg)
+    if not own:
+        console.print("using the running stack (its HMI must be in simulation mode)")
+    sup = stopped = None
     try:
+        sup = _simulated_stack(cfg, stop) if own else None
         yield cfg, console, stop, sup
+    except Stopped as exc:
+        stopped = exc
     except typer.Exit:  # already said (a click Exit is a RuntimeError too)
         raise
     except RemoteError as exc:
@@ -257,6 +303,12 @@ def _experiment_stack():
     finally:
         if sup:
             sup.stop()
+    if stopped is not None:
+        stopped.wait_for_worker()
+        print(f"error: {stopped} before the end: "
+              + ("the stack it started is stopped" if own else "the running stack goes on; a plan run it started "
+                 "may still be running (see GET /plan-runs)"), file=sys.stderr)
+        raise typer.Exit(stopped.exit_code)
 
 
 experiment_app = typer.Typer(help="The paper's experiment on the live stack.", no_args_is_help=True)
@@ -279,6 +331,7 @@ def experiment_learn(
 ) -> None:
     """Run ETFA plans (random or designed) in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
+    from services.runtime.lifecycle import work_until_stopped
     from services.runtime.store import Store
     from services.statistics import FIG5_FINDING
 
@@ -291,13 +344,16 @@ def experiment_learn(
     plans = budget or plans
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, OPERATOR) as bus, Store(cfg) as store:
-            camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, strategy=strategy,
-                                    target_stderr=target_stderr)
-            console.print(exp.durations_table(camp.durations))
-            console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
-            console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
-            problems = exp.write_outputs(out, cfg, bus, store, camp, plans, seed)
+        def campaign():
+            with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
+                camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, strategy=strategy,
+                                        target_stderr=target_stderr, stop=stop)
+                console.print(exp.durations_table(camp.durations))
+                console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
+                console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))
+                return camp, exp.write_outputs(out, cfg, bus, store, camp, plans, seed, stop)
+
+        camp, problems = work_until_stopped(stop, campaign, sup)
         if camp.curve:
             last = camp.curve[-1]
             console.print(f"{camp.strategy} plans: {len(camp.recipes)} run (stopped at the {camp.stopped}); cell model "
@@ -305,7 +361,7 @@ def experiment_learn(
                           f"{last['unknown']} coefficients not seen yet"
                           + (f"; plan choice {max(camp.choice_seconds):.2f} s at most" if camp.choice_seconds else ""))
         plans = len(camp.recipes)
-        console.print(f"{camp.results} results stored for {plans} plans (expected {plans * exp.TASKS_PER_PLAN}); "
+        console.print(f"{camp.results} results stored for {plans} plans ({exp.ended_summary(camp)}); "
                       f"campaign {camp.wall:.1f} s, total {time.monotonic() - t_start:.1f} s wall")
         console.print(f"paper finding ({FIG5_FINDING}): "
                       + ("reproduced" if not problems else "NOT reproduced: " + "; ".join(problems)))
@@ -331,9 +387,11 @@ def experiment_compare(
                                             "90 % interval) or paper (the authors' durations and synergies)"),
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
+    from services.planner.errors import PlanningError
     from services.runtime import store as st
     from services.runtime.bus import Bus
     from services.runtime.config import REPO_ROOT
+    from services.runtime.lifecycle import work_until_stopped
     from services.runtime.store import Store
 
     from . import experiment as exp
@@ -342,20 +400,23 @@ def experiment_compare(
         fail(f"unknown model {model!r}; expected cell_model or paper")
     goal_path = goal or exp.MOSAIC_GOAL
     try:
-        goal_text = goal_path.read_text(encoding="utf-8")
-    except OSError as exc:
-        fail(f"cannot read the goal {goal_path}: {exc.strerror or exc}")
+        goal_text = exp.read_compare_goal(goal_path)
+    except PlanningError as exc:
+        fail(str(exc))
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
-        with Bus(cfg, OPERATOR) as bus, Store(cfg) as store:
-            if not store.count(st.TASK_SYNERGIES):
-                console.print(f"no synergies in the store for cell {cfg.cell}: learning them from {learn_plans} "
-                              "random plans")
-                camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console)
-                console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
-                              f"from {camp.results} results")
-            cmp = exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan, seed=seed,
-                                     goal=exp.goal_name(goal_path), model=model)
+        def comparison():
+            with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
+                if not exp.retrying(stop, "reading the synergies", lambda: store.count(st.TASK_SYNERGIES)):
+                    console.print(f"no synergies in the store for cell {cfg.cell}: learning them from "
+                                  f"{learn_plans} random plans")
+                    camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console, stop=stop)
+                    console.print(f"learned {len(camp.durations)} durations and {len(camp.synergies)} synergies "
+                                  f"from {camp.results} results ({exp.ended_summary(camp)})")
+                return exp.run_comparison(cfg, bus, store, runs, time_limit, console, goal_text, replan=replan,
+                                          seed=seed, goal=exp.goal_name(goal_path), model=model, stop=stop)
+
+        cmp = work_until_stopped(stop, comparison, sup)
         console.print(exp.comparison_table(cmp))
         console.print(f"synergy / baseline executed makespan: {cmp.executed_ratio:.3f} "
                       f"(predicted: {cmp.predicted_ratio:.3f}); {runs} runs each, "
@@ -363,6 +424,46 @@ def experiment_compare(
         exp.write_comparison(out, cfg, cmp, runs, REPO_ROOT / "docs" / "plan_comparison.png" if docs else None,
                              console)
         console.print(f"report: {out / 'comparison.md'}, chart: {out / 'plan_comparison.png'}")
+
+
+@app.command()
+def chaos(
+    plans: int = typer.Option(200, min=1, max=100000, help="random plans the campaign executes"),
+    seed: int = typer.Option(1, help="seed of the plans and of the fault injector"),
+    stack: str = typer.Option("own", help="own: `hrc experiment learn` with its own stack (as `make run`); "
+                                          "up: on a stack `hrc up` started"),
+    fault_every: float = typer.Option(12.0, min=0.2, help="mean seconds between two faults"),
+    faults: Optional[str] = typer.Option(None, help="comma-separated fault kinds to inject (default: all of kill, "
+                                                     "kill_several, store_pause, router_restart, clock_jump, delay)"),
+    out: Path = typer.Option(Path("out/chaos"), help="folder for the run's data, logs, chaos.md and chaos.json"),
+) -> None:
+    """A learning campaign on the live simulated stack while seeded faults hit it at random times; then
+    the table: faults by kind, plans finished or aborted and why, results lost or duplicated, statistics
+    against an offline fit. Exit 0 only if nothing was lost or duplicated and every check held."""
+    from services.runtime.lifecycle import Stopped
+    from services.runtime.service import stop_event
+
+    from . import chaos as ch
+    from . import stack as stack_module
+
+    kinds = ch.FAULT_KINDS if faults is None else tuple(k for k in faults.split(",") if k)
+    unknown = [k for k in kinds if k not in ch.FAULT_KINDS]
+    if unknown or not kinds:
+        fail(f"unknown fault kind(s): {', '.join(unknown) or '(none given)'}; known: {', '.join(ch.FAULT_KINDS)}")
+    if stack not in ("own", "up"):
+        fail(f"--stack must be own or up, not {stack!r}")
+    if not stack_module.DOCSTORE_BIN.exists():
+        fail(f"{stack_module.DOCSTORE_BIN} is missing: build it with `make docstore`")
+    stop = stop_event()
+    console = Console()
+    try:
+        run = ch.run_chaos(plans, seed, stack, fault_every, out, stop, console.print, kinds)
+    except Stopped as exc:
+        fail(f"{exc}: the campaign and its stack are stopped", exc.exit_code)
+    except RuntimeError as exc:
+        fail(str(exc), 1)
+    print("\n".join(ch.report_lines(run)) + f"\nreport: {run.out / 'chaos.md'}")  # markdown, as written
+    raise typer.Exit(0 if run.passed else 1)
 
 
 @app.command()
@@ -401,18 +502,16 @@ def import_(
     skip_invalid: bool = typer.Option(False, "--skip-invalid", help="drop records that fail their schema"),
 ) -> None:
     """Load mongoexport files (extended JSON) into the store, idempotently."""
-    from services.runtime.extjson import ExtJsonError
     from services.runtime.store import Store, StoreUnavailable
 
-    from .exchange import ImportError_, import_path
+    from .exchange import write_import
 
     cfg = config()
+    loaded = _import_files(path, collection, skip_invalid)
     with Store(cfg) as store:
         try:
             store.ensure_indexes()
-            reports = import_path(store, path, collection, cfg.cell, skip_invalid)
-        except (ImportError_, ExtJsonError) as exc:
-            fail(str(exc))
+            reports = write_import(store, loaded, cfg.cell)
         except StoreUnavailable as exc:
             fail(f"store unreachable at {cfg.mongo_where}: {str(exc).splitlines()[0]}", 1)
     table = Table(title=f"import into cell {cfg.cell}")

@@ -250,13 +250,16 @@ def _store_plan(store, plan, goal_obj: Goal, replan: bool) -> str:
 
 def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     """Submit the plan, follow it until it ends, print the executed makespan."""
+    import threading
+
     import zenoh
 
+    from services.clients import DispatcherClient
     from services.runtime.access import OPERATOR
     from services.runtime.bus import Bus, BusError, RemoteError
+    from services.runtime.lifecycle import Stopped, work_until_stopped
     from services.runtime.plan_runs import executed_makespan
-
-    from services.clients import DispatcherClient
+    from services.runtime.service import stop_event
 
     recipe = doc["recipe"]
     replans: list[dict] = []
@@ -266,7 +269,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
             replans.append(ev)
             typer.echo(f"re-planned ({len(replans)})", err=True)
 
-    try:
+    def follow() -> tuple[dict, dict]:
         with Bus(cfg, OPERATOR) as bus:
             dispatcher = DispatcherClient(bus, watch=True)
             try:
@@ -277,17 +280,29 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
                 _fail(f"no dispatcher answered ({exc}); is the stack running (hrc up)?")
             if not reply.get("accepted"):
                 _fail(f"the dispatcher did not accept plan run {recipe}: {reply}")
+            submitted.set()
             typer.echo(f"dispatched as plan run {recipe}", err=True)
             try:
-                end = dispatcher.follow(recipe, run_timeout, on_event)
+                end = dispatcher.follow(recipe, run_timeout, on_event, stop)
             except TimeoutError as exc:
                 _fail(str(exc))
             try:
-                run = dispatcher.status(recipe)
+                return end, dispatcher.status(recipe)
             except BusError as exc:
                 _fail(f"plan run {recipe} {end['status']}, but the dispatcher did not tell its times: {exc}")
+
+    # SIGTERM, SIGINT or SIGHUP end the command at once; the plan run goes on in the cell.
+    stop, submitted = stop_event(), threading.Event()
+    try:
+        end, run = work_until_stopped(stop, follow)
     except zenoh.ZError as exc:
         _fail(f"no Zenoh router at {cfg.zenoh_connect}: {exc}")
+    except Stopped as exc:
+        exc.wait_for_worker()
+        typer.echo(f"error: {exc}: " + (f"no longer following plan run {recipe}, which goes on in the cell "
+                                        f"(cancel it with POST /plan-runs/{recipe}/cancel)" if submitted.is_set()
+                                        else "the plan was not dispatched"), err=True)
+        raise typer.Exit(exc.exit_code)
     n_replans = int((run.get("plan", {}).get("planner") or {}).get("replans", 0))
     makespan, n = executed_makespan(run)
     if end["status"] != "finished":

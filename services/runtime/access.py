@@ -93,9 +93,15 @@ GRANTS: dict[str, tuple[tuple[str, str], ...]] = {
         (SUBSCRIBE, "plan/*/event"), (SUBSCRIBE, "statistics/updated"), (SUBSCRIBE, "errors/*"),
         (SUBSCRIBE, "executor/*/progress"),
     ),
+    # The audit of a chaos campaign (`hrc chaos`): what the executors reported and what the
+    # task manager acknowledged, to tell a result lost on the way from one never made; acts on nothing.
+    "auditor": (
+        (SUBSCRIBE, "executor/*/result"), (SUBSCRIBE, "task/*/feedback"),
+    ),
 }
 
 OPERATOR = "operator"
+AUDITOR = "auditor"
 DICTIONARY = "zenoh-users.txt"  # the router's user:password lines
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")  # no ':' (the dictionary's separator), no key wildcards
 

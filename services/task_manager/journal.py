@@ -18,6 +18,38 @@ from typing import Any
 COMPACT_BYTES = 1 << 20  # rewrite the file once it is this big and twice its last rewrite
 
 
+def journal_path(data_dir: str | Path, cell: str) -> Path:
+    """Where the task manager of `cell` keeps its result journal."""
+    return Path(data_dir) / "task_manager" / cell / "results.jsonl"
+
+
+def unstored_in(path: Path) -> dict[str, dict[str, Any]]:
+    """Idempotency key -> result of what a journal file holds and the store has not acknowledged.
+    Only reads, so it may watch a live task manager's journal (a torn last line is one being
+    appended; a rewrite replaces the file whole)."""
+    unstored: dict[str, dict[str, Any]] = {}
+    try:
+        f = open(path, encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        return unstored
+    with f:
+        for line in f:
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # torn by a crash mid-write: never acknowledged
+            if not isinstance(entry, dict):
+                continue
+            if "stored" in entry:
+                for key in entry["stored"]:
+                    unstored.pop(key, None)
+                continue
+            doc = entry.get("result", entry)  # the old outbox held bare documents
+            if isinstance(doc, dict) and doc.get("idempotency_key"):
+                unstored[doc["idempotency_key"]] = doc
+    return unstored
+
+
 class ResultJournal:
     def __init__(self, path: Path, legacy_outbox: Path | None = None):
         self.path = Path(path)
@@ -34,21 +66,7 @@ class ResultJournal:
     def _load(self, path: Path) -> bool:
         if not path.exists():
             return False
-        with open(path, encoding="utf-8", errors="replace") as f:
-            for line in f:
-                try:
-                    entry = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # torn by a crash mid-write: never acknowledged
-                if not isinstance(entry, dict):
-                    continue
-                if "stored" in entry:
-                    for key in entry["stored"]:
-                        self._unstored.pop(key, None)
-                    continue
-                doc = entry.get("result", entry)  # the old outbox held bare documents
-                if isinstance(doc, dict) and doc.get("idempotency_key"):
-                    self._unstored[doc["idempotency_key"]] = doc
+        self._unstored.update(unstored_in(path))
         return True
 
     def _rewrite(self) -> int:

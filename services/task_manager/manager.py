@@ -15,7 +15,6 @@ import logging
 import threading
 from collections import OrderedDict
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 from services.runtime import contract
@@ -23,7 +22,7 @@ from services.runtime import store as st
 from services.runtime.bus import Bus
 
 from .config import TaskManagerConfig
-from .journal import ResultJournal
+from .journal import ResultJournal, journal_path
 
 log = logging.getLogger("task_manager")
 
@@ -38,10 +37,11 @@ def goal_id(req: dict[str, Any]) -> str:
 class TaskManager:
     def __init__(self, cfg: TaskManagerConfig, bus: Bus, store: st.Store):
         self.cfg, self.bus, self.store = cfg, bus, store
-        state = Path(cfg.data_dir) / "task_manager" / cfg.cell
+        results = journal_path(cfg.data_dir, cfg.cell)
+        state = results.parent
         state.mkdir(parents=True, exist_ok=True)
         self.journal_path = state / "pending.json"
-        self.results = ResultJournal(state / "results.jsonl", legacy_outbox=state / "outbox.jsonl")
+        self.results = ResultJournal(results, legacy_outbox=state / "outbox.jsonl")
         self._lock = threading.RLock()
         self.pending: dict[str, dict[str, Any]] = self._load_journal()
         for doc in self.results.unstored():  # answered already; only its store write is left
