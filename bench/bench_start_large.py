@@ -22,10 +22,11 @@ import time
 from pathlib import Path
 
 from benchlib import REPO, free_port
-from services.hrc.stack import SERVICES, components
+from services.hrc.stack import alive_names, components
 from services.hrc.supervisor import Supervisor
 from services.runtime import extjson
 from services.runtime import store as st
+from services.runtime.access import OPERATOR
 from services.runtime.bus import Bus
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
@@ -89,9 +90,9 @@ def main() -> int:
         up = subprocess.Popen([str(REPO / ".venv/bin/hrc"), "up"], env={**os.environ, **env}, cwd=REPO,
                               stdout=subprocess.DEVNULL, stderr=open(tmp / "up.log", "wb"), start_new_session=True)
         alive_after = None
-        with Bus(cfg, "bench", wait=30) as bus:
+        with Bus(cfg, OPERATOR, wait=30) as bus:
             while time.monotonic() - t0 < 60:
-                if set(SERVICES) <= bus.alive_services(0.5):
+                if set(alive_names(cfg)) <= bus.alive_services(0.5):
                     alive_after = time.monotonic() - t0
                     break
         print(f"every service alive after {alive_after:.1f} s" if alive_after else "not all services alive after 60 s",

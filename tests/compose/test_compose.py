@@ -313,8 +313,9 @@ def test_each_container_holds_only_its_own_secrets(services, experiment_project,
         identity = svc["environment"]["HRC_ZENOH_USER"]
         folder = in_container(svc, svc["environment"]["HRC_CREDENTIALS_DIR"] + "/", written)
         assert sorted(p.name for p in (folder / "zenoh").iterdir()) == [identity], name
+    # every identity but the chaos audit's (it runs only beside a local stack, `hrc chaos`)
     assert {svc["environment"]["HRC_ZENOH_USER"] for n, svc in users.items() if n not in INFRA} == \
-        set(access.identities(roster))
+        set(access.identities(roster)) - {access.AUDITOR}
     for folder in written.values():
         for path in folder.rglob("*"):
             if path.is_file():

@@ -21,10 +21,13 @@ def executed(store, recipe: str) -> float:
 
 def test_solve_query_reads_the_model_from_the_store(stack):
     text = goal_yaml()  # the authors' mosaic-24 goal YAML, as text
-    # no cell model in this store (no statistics service): the paper's collections, and the plan says so
-    default = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})
-    assert any("no cell model" in w for w in default["planner"]["warnings"])
-    assert default["planner"]["model"] == {"source": "paper"} and "prediction" not in default["planner"]
+    # the cell model asked for, none in this store (no statistics service): the paper's collections,
+    # and the plan says so
+    fallback = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "cell_model"})
+    assert any("no cell model" in w for w in fallback["planner"]["warnings"])
+    assert fallback["planner"]["model"] == {"source": "paper"} and "prediction" not in fallback["planner"]
+    default = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})  # the paper's, by default
+    assert default["planner"]["model"] == {"source": "paper"} and "warnings" not in default["planner"]
     base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "paper"})
     schemas.validate("plan", base)
     assert len(base["tasks"]) == 24 and base["plan_id"].startswith("p-")
