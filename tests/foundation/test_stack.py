@@ -37,9 +37,13 @@ def stack(tmp_path):
     up = subprocess.Popen([sys.executable, "-m", "services.hrc.main", "up"], env=env, stdin=subprocess.DEVNULL,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     yield up, env, t0, tmp_path / "hrc" / "stack.json"
-    if up.poll() is None:
-        os.killpg(up.pid, signal.SIGKILL)
-        up.wait()
+    if up.poll() is None:  # a failed test: stop it as Ctrl-C does, so its children go too, then for sure
+        os.killpg(up.pid, signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+            up.wait()
 
 
 def status(env) -> subprocess.CompletedProcess:
