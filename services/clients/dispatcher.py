@@ -18,7 +18,7 @@ TERMINAL = ("finished", "aborted", "cancelled")
 
 
 class RunFailed(RuntimeError):
-    """A followed run ended other than finished, or not in time."""
+    """A followed run ended other than finished."""
 
 
 class DispatcherClient:
@@ -80,17 +80,3 @@ class DispatcherClient:
             if ev["event"] in TERMINAL:
                 return {"status": ev["event"], "reason": ev.get("reason", "")}
         raise TimeoutError(f"plan run {recipe} did not end within {timeout:g} s")
-
-    def run(self, plan: dict[str, Any], timeout: float, stop: threading.Event | None = None) -> dict[str, Any]:
-        """Submit and follow until it finished; RunFailed if it aborted, was cancelled or took
-        longer than timeout. Returns the run's plan_run document."""
-        reply = self.submit(plan)
-        if not reply.get("accepted"):
-            raise RunFailed(f"the dispatcher did not accept {plan['recipe']}: {reply}")
-        try:
-            end = self.follow(plan["recipe"], timeout, stop=stop)
-        except TimeoutError as exc:
-            raise RunFailed(str(exc)) from None
-        if end["status"] != "finished":
-            raise RunFailed(f"plan {plan['recipe']} {end['status']}: {end['reason']}")
-        return self.status(plan["recipe"])
