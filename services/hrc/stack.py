@@ -3,6 +3,7 @@ the same command its compose.yaml container runs (`python -m services.<name>`), 
 its own identity on the bus (one HMI per human agent)."""
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,16 @@ from services.runtime.config import REPO_ROOT, RuntimeConfig
 SERVICES: tuple[str, ...] = ("api", "statistics", "dispatcher", "task_manager", "executor", "hmi", "planner")
 
 DOCSTORE_BIN = REPO_ROOT / "deploy" / "docstore" / "bin" / "docstore"
+# The store is written behind the dispatch path (results from the task manager's journal, run
+# state coalesced), so its writes yield the CPU to the services that time the cell: on two
+# cores, at equal priority and with every core its Go runtime's, they made the dispatch latency
+# vary by a half from run to run (bench/bench_dispatch.py). It runs at a lower priority, on at
+# most half the cores (GOMAXPROCS, unless set).
+DOCSTORE_NICE = 10
+
+
+def docstore_cores() -> str:
+    return os.environ.get("GOMAXPROCS") or str(max(1, (os.cpu_count() or 2) // 2))
 
 
 @dataclass
@@ -24,6 +35,7 @@ class Component:
     env: dict[str, str] = field(default_factory=dict)
     infra: bool = False           # router/docstore: started first, checked by port
     port: tuple[str, int] | None = None
+    nice: int = 0                 # CPU priority below the others' (it and its children)
 
 
 def service_argv(name: str) -> list[str]:
@@ -63,7 +75,8 @@ def components(cfg: RuntimeConfig, with_router: bool = True, with_docstore: bool
         host, port = _host_port(cfg.mongo_url, 27017)
         out.append(Component("docstore", [str(DOCSTORE_BIN), "--listen", f"{host}:{port}",
                                           "--data-dir", str(Path(cfg.data_dir) / "docstore")],
-                             env, infra=True, port=(host, port)))
+                             {**env, "GOMAXPROCS": docstore_cores()}, infra=True, port=(host, port),
+                             nice=DOCSTORE_NICE))
     for name in services:
         for i, identity in enumerate(alive_names(cfg, (name,))):
             # Its own identity; an HRC_ZENOH_PASSWORD of the caller's is not inherited: each

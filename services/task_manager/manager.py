@@ -103,7 +103,7 @@ class TaskManager:
             tmp = self.journal_path.with_suffix(".tmp")
             tmp.write_text(text)
             tmp.replace(self.journal_path)
-            self._stop.wait(0.05)
+            self._stop.wait(0.2)  # a rename a moment: each one joins the disk journal our fsyncs commit
 
     def _remember(self, gid: str, feedback: dict[str, Any]) -> None:
         self.done[gid] = feedback
@@ -245,6 +245,9 @@ class TaskManager:
             for d in batch:
                 self._announce(d)
             self.results.mark_stored([d["idempotency_key"] for d in batch])
+            # The next write gathers what arrives meanwhile: a store write per result at full
+            # speed would compete with the dispatch path for the CPU and the disk.
+            self._stop.wait(self.cfg.tm_store_interval)
 
     def _announce(self, doc: dict[str, Any]) -> None:
         self.bus.publish(contract.RESULTS_STORED, {"result": doc})
