@@ -1,13 +1,13 @@
 # coworkcell in containers: MongoDB, a Zenoh router and one container per entry of
 # services.hrc.stack.SERVICES, each running `python -m services.<name>` (the same command
-# `hrc up` starts). tests/compose/test_compose.py keeps this file and SERVICES in step.
+# `hrc up` starts). tests/deploy/test_compose.py keeps this file and SERVICES in step.
 #
 #   docker compose up -d --build                          # the stack
 #   docker compose logs credentials                       # where the API token and the HMI PIN are
 #   docker compose --profile experiment up experiment     # one-shot learning run into /out
 #   docker compose --profile experiment cp experiment:/out ./out   # its results (volume experiment-out)
 #
-# Needs Docker Engine >= 24 and Compose >= 2.20 (tests/compose checks that nothing newer is used).
+# Needs Docker Engine >= 24 and Compose >= 2.20 (tests/deploy checks that nothing newer is used).
 #
 # Secrets: none in this file, and none to write by hand. On first start the one-shot
 # `credentials` container (`hrc credentials compose`) generates them into one volume per

@@ -25,7 +25,7 @@
 # services.runtime.access: each service may do only what its identity is granted, the router
 # authenticates to the site router as cell-router-<HRC_CELL>, and the site link may carry only
 # what the site's services may do on hrc/<HRC_CELL>/. A client without credentials cannot
-# connect. Needs Docker Engine >= 24 and Compose >= 2.20 (tests/compose checks that).
+# connect. Needs Docker Engine >= 24 and Compose >= 2.20 (tests/deploy checks that).
 
 name: hrc-cell-${HRC_CELL:?set HRC_CELL to this cell's id (see compose.cell.yaml)}
 

@@ -35,7 +35,7 @@
 # hrc/<cell>/** only. A client without credentials cannot connect. Each cell router's password
 # goes to its cell machine (HRC_CELL_ROUTER_PASSWORD, README.md "Access control"). A cell
 # added later: add it to HRC_CELLS and run `credentials` again (`up -d` does), then restart
-# site-router. Needs Docker Engine >= 24 and Compose >= 2.20 (tests/compose checks that).
+# site-router. Needs Docker Engine >= 24 and Compose >= 2.20 (tests/deploy checks that).
 
 name: hrc-site
 

@@ -36,3 +36,6 @@ def mosaic_goal(data_dir, properties):
 @pytest.fixture(scope="session")
 def authors_model(data_dir):
     return CellModel.from_files(data_dir / "task_durations.json", data_dir / "task_synergies.json")
+
+
+from planner.planner_service_lib import stack  # noqa: E402,F401  (the planner service's stack, a pytest fixture)

@@ -30,7 +30,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
-from compose.compose_lib import (assert_bus_healthcheck, newer_features, bus_name, command_text, published, run_checker,
+from deploy.compose_lib import (assert_bus_healthcheck, newer_features, bus_name, command_text, published, run_checker,
                                  service_config_classes)
 
 from services.hrc import credentials as creds
@@ -526,7 +526,7 @@ def compose_router(written, tmp_path):
 
 
 def test_compose_router_enforces_the_identities(compose_router):
-    """The same rules as `hrc router` (tests/foundation/test_access.py), on the compose router's
+    """The same rules as `hrc router` (tests/runtime/test_access.py), on the compose router's
     own configuration and passwords."""
     import zenoh
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from planner_service.planner_service_lib import HUMAN, MODEL, ROBOT, cube_goal, duration_docs
+from planner.planner_service_lib import HUMAN, MODEL, ROBOT, cube_goal, duration_docs
 from harness import SAFETY_AREAS
 from services.planner import CellModel, PlanningError, goal_from_dict, load_task_properties, solve_goal
 from services.planner.replan import RunTracker, replan_run

@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import pytest
 
-from compose.compose_lib import (assert_bus_healthcheck, bus_name, command_text, mounts, newer_features, published,
+from deploy.compose_lib import (assert_bus_healthcheck, bus_name, command_text, mounts, newer_features, published,
                                  run_checker, service_config_classes)
 
 from services.hrc.stack import SERVICES, service_argv

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from harness import free_port, wait_port, wait_until
-from planner_service.planner_service_lib import goal_yaml
+from planner.planner_service_lib import goal_yaml
 from support.pipeline import EventLog, import_properties, wait_alive
 from services.clients import DispatcherClient, PlannerClient
 from services.runtime import store as st

@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from planner_service.planner_service_lib import HUMAN, MODEL, ROBOT, authors_synergies, cube_goal, goal_yaml, hrc
+from planner.planner_service_lib import HUMAN, MODEL, ROBOT, authors_synergies, cube_goal, goal_yaml, hrc
 from services.clients import DispatcherClient
 from services.runtime import contract, schemas
 from services.runtime import store as st
