@@ -8,6 +8,7 @@ SIGKILL for any still there after the grace.
 from __future__ import annotations
 
 import json
+import functools
 import logging
 import os
 import signal
@@ -72,10 +73,9 @@ class Supervisor:
         env = {**os.environ, **c.env}
         # Own process group: a Ctrl-C in the terminal reaches the supervisor only, which
         # then stops the children in order.
-        nice = c.nice
         child.proc = subprocess.Popen(c.argv, env=env, stdout=logfile, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, start_new_session=True,
-                                      preexec_fn=(lambda: os.nice(nice)) if nice else None)
+                                      preexec_fn=functools.partial(os.nice, c.nice) if c.nice else None)
         logfile.close()
         child.started = time.monotonic()
         child.restart_at = None

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from planner.planner_service_lib import stack  # noqa: F401  (the planner service's stack, a pytest fixture)
 from services.planner import CellModel, load_goal, load_task_properties
 
 
@@ -36,6 +37,3 @@ def mosaic_goal(data_dir, properties):
 @pytest.fixture(scope="session")
 def authors_model(data_dir):
     return CellModel.from_files(data_dir / "task_durations.json", data_dir / "task_synergies.json")
-
-
-from planner.planner_service_lib import stack  # noqa: E402,F401  (the planner service's stack, a pytest fixture)
