@@ -21,7 +21,8 @@ from benchlib import bench_stack, wait_alive
 from services.clients import StatisticsClient
 from services.runtime import contract
 from services.runtime.bus import Bus
-from services.runtime.store import CELL_MODEL, Store
+from services.runtime.collections import cell_model, task_results
+from services.runtime.store import Store
 from services.statistics import fit, load_results, random_cell, simulate
 
 PLAN_LENGTH = 12
@@ -57,7 +58,7 @@ def online(stored: int, trials: int) -> None:
             store.ensure_indexes()
             t = time.perf_counter()
             for k in range(0, stored, 1000):
-                store.insert_results(docs[k:min(k + 1000, stored)])
+                task_results.insert(store, docs[k:min(k + 1000, stored)])
             stored_s = time.perf_counter() - t
             t = time.perf_counter()
             reply = StatisticsClient(bus).recompute()
@@ -69,11 +70,11 @@ def online(stored: int, trials: int) -> None:
                 doc = {**docs[stored + i], "recipe": f"bench-new-{i}", "idempotency_key": f"bench-new-{i}/0"}
                 want = stored + i + 1
                 t0 = time.perf_counter()
-                inserted, _ = store.insert_results([doc])
+                inserted, _ = task_results.insert(store, [doc])
                 assert inserted
                 results_bus.publish(contract.RESULTS_STORED, {"result": {**doc, "cell": cfg.cell}})
                 while True:
-                    one = store.get(CELL_MODEL, doc["agent"], doc["name"], projection={"results": 1})
+                    one = cell_model.get(store, doc["agent"], doc["name"])
                     if one and one.get("results") == want:
                         break
                     if time.perf_counter() - t0 > 30:

@@ -16,6 +16,7 @@ import time
 from benchlib import bench_stack, scripted_executor, wait_alive
 from services.hrc.experiment import TASKS_PER_PLAN, goal_task_properties, run_random_plans
 from services.runtime.bus import Bus
+from services.runtime.collections import task_durations, task_properties, task_results
 from services.runtime.store import Store
 
 def main() -> None:
@@ -34,7 +35,7 @@ def main() -> None:
             store.ensure_indexes()
             for c in cells:
                 for p in goal_task_properties():
-                    store.upsert("task_properties", p, c)
+                    task_properties.put(store, p, c)
 
         def run_cell(cell: str) -> None:
             try:
@@ -52,14 +53,14 @@ def main() -> None:
         with Store(base) as store:
             while any(t.is_alive() for t in threads):
                 time.sleep(0.25)
-                samples.append((time.monotonic(), sum(store.result_count(c) for c in cells)))
+                samples.append((time.monotonic(), sum(task_results.count(store, c) for c in cells)))
         for t in threads:
             t.join()
         wall = time.monotonic() - t0
         total = lost = dup = foreign = 0
         with Store(base) as store:
             for c in cells:
-                docs = store.find("task_results", cell=c, projection={"recipe": 1, "idempotency_key": 1})
+                docs = task_results.find_all(store, c)
                 keys = [d["idempotency_key"] for d in docs]
                 n_expected = plans_per_cell * TASKS_PER_PLAN
                 dup += len(keys) - len(set(keys))
@@ -67,7 +68,7 @@ def main() -> None:
                 foreign += sum(not d["recipe"].startswith(c + "-") for d in docs)
                 total += len(docs)
                 deadline = time.monotonic() + 60  # the statistics service writes behind
-                while (learned := sum(d["counter"] for d in store.find("task_durations", cell=c))) != len(docs) \
+                while (learned := sum(d["counter"] for d in task_durations.find(store, c))) != len(docs) \
                         and time.monotonic() < deadline:
                     time.sleep(0.5)
                 print(f"{c}: {len(docs)} results, statistics over {learned} results")

@@ -24,6 +24,7 @@ from benchlib import bench_stack, preload, scripted_executor, wait_alive
 from services.clients import DispatcherClient
 from services.runtime import contract
 from services.runtime.bus import Bus
+from services.runtime.collections import task_properties, task_results
 from services.runtime.store import Store
 
 
@@ -37,12 +38,12 @@ def main() -> None:
                      cell="bench") as cfg:
         with Store(cfg) as store, Bus(cfg, "operator") as bus:
             store.ensure_indexes()
-            store.upsert("task_properties", {"name": "pick_orange_box", "type": "pick", "agent": ["ur5_on_guide"],
-                                             "goal": ["orange_box"], "description": ""})
+            task_properties.put(store, {"name": "pick_orange_box", "type": "pick", "agent": ["ur5_on_guide"],
+                                        "goal": ["orange_box"], "description": ""})
             if args.preload:
                 t0 = time.monotonic()
                 preload(store, args.preload, cfg.cell)
-                print(f"preloaded {store.result_count():,} results in {time.monotonic() - t0:.0f} s")
+                print(f"preloaded {task_results.count(store):,} results in {time.monotonic() - t0:.0f} s")
             wait_alive(bus, ["dispatcher", "task_manager", "executor"])
             events: queue.Queue = queue.Queue()
             # stamped as they arrive (not through DispatcherClient.follow, whose queue has no times)
@@ -77,8 +78,7 @@ def main() -> None:
             total = time.perf_counter() - t_all
             gaps = np.array(gaps)
             recipes = [f"bench-{p}" for p in range(args.plans)]
-            docs = [d for d in (store.get("task_results", f"{r}/t{i}/0", projection={"_id": 0, "recipe": 1, "task_id": 1,
-                                                                                    "t_start": 1, "t_end": 1})
+            docs = [d for d in (task_results.get(store, f"{r}/t{i}/0", fields=("recipe", "task_id", "t_start", "t_end"))
                                 for r in recipes for i in range(args.plan_size)) if d is not None]
             stored = len({(d["recipe"], d["task_id"]) for d in docs})
             assert n_tasks == stored == len(docs) == args.plans * args.plan_size, (n_tasks, stored, len(docs))

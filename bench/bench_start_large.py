@@ -25,9 +25,9 @@ from benchlib import REPO, free_port
 from services.hrc.stack import alive_names, components
 from services.hrc.supervisor import Supervisor
 from services.runtime import extjson
-from services.runtime import store as st
 from services.runtime.access import OPERATOR
 from services.runtime.bus import Bus
+from services.runtime.collections import task_durations, task_results, task_synergies
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
 from services.statistics import fit
@@ -38,13 +38,13 @@ AUTHORS = Path(os.environ.get("HRC_SHARED_DIR", REPO.parent / "shared")) / "data
 def load(store: Store, n: int, cell: str) -> None:
     base = [extjson.to_plain(d) for d in extjson.read_documents(AUTHORS / "task_results.json")]
     copy = 0
-    while store.result_count(cell) < n:
+    while task_results.count(store, cell) < n:
         docs = []
-        for d in base[: n - store.result_count(cell)]:
+        for d in base[: n - task_results.count(store, cell)]:
             oid = d.get("_id")
             docs.append({**{k: v for k, v in d.items() if k != "_id"}, "recipe": f"{d['recipe']}-copy{copy}",
                          "idempotency_key": f"copy{copy}:{oid}"})
-        store.insert_results(docs, cell)
+        task_results.insert(store, docs, cell)
         copy += 1
 
 
@@ -83,7 +83,7 @@ def main() -> int:
         with Store(cfg) as store:
             store.ensure_indexes()
             load(store, args.results, cfg.cell)
-            print(f"{store.result_count():,} results stored in {time.monotonic() - t0:.0f} s", flush=True)
+            print(f"{task_results.count(store):,} results stored in {time.monotonic() - t0:.0f} s", flush=True)
         docstore.stop()
 
         t0 = time.monotonic()
@@ -98,21 +98,20 @@ def main() -> int:
         print(f"every service alive after {alive_after:.1f} s" if alive_after else "not all services alive after 60 s",
               flush=True)
         with Store(cfg) as store:
-            n = store.result_count()
+            n = task_results.count(store)
             deadline = time.monotonic() + 300
             while time.monotonic() < deadline:
-                learned = sum(d["counter"] for d in store.find(st.TASK_DURATIONS))
+                learned = sum(d["counter"] for d in task_durations.find(store))
                 if learned == n:
                     break
                 time.sleep(0.5)
             rebuilt_after = time.monotonic() - t0
             print(f"statistics over {learned:,} of {n:,} results {rebuilt_after:.1f} s after start", flush=True)
             time.sleep(2.0)  # its last write
-            results = list(store.scan(st.TASK_RESULTS))
+            results = list(task_results.scan(store))
             offline = fit(results, "paper", skip_invalid=True)
-            problems = equal_docs(store.find(st.TASK_DURATIONS), offline.task_durations, ("agent", "name")) + \
-                equal_docs(store.find(st.TASK_SYNERGIES), offline.task_synergies,
-                           ("agent", "agent_skill", "concurrent_agent", "concurrent_skill"))
+            problems = equal_docs(task_durations.find(store), offline.task_durations, task_durations.KEY) + \
+                equal_docs(task_synergies.find(store), offline.task_synergies, task_synergies.KEY)
         print(f"stored statistics vs offline fit of the {len(results):,} stored results: "
               + ("equal" if not problems else f"{len(problems)} differences, e.g. {problems[:3]}"))
         return 0 if alive_after is not None and alive_after <= 20 and not problems else 1

@@ -20,7 +20,7 @@ import numpy as np
 
 from benchlib import bench_stack, preload
 from services.hmi.nexttasks import pending_tasks
-from services.runtime import store as st
+from services.runtime.collections import cell_state, plan_runs, task_durations, task_properties, task_results, task_synergies
 from services.runtime.store import Store
 
 CELL = "growth"
@@ -33,13 +33,14 @@ def seed_small_collections(store: Store) -> None:
              HUMAN: ["pick_white_box", "place_white_box", "pick_blue_box", "place_blue_box_human_right_arm"]}
     for agent, tasks in names.items():
         for name in tasks:
-            store.upsert(st.TASK_PROPERTIES, {"name": name, "type": name.split("_")[0], "agent": [agent], "goal": [],
-                                              "description": f"{name} by {agent}"}, CELL)
-            store.upsert(st.TASK_DURATIONS, {"agent": agent, "name": name, "expected_duration": 5.0, "counter": 10}, CELL)
+            task_properties.put(store, {"name": name, "type": name.split("_")[0], "agent": [agent], "goal": [],
+                                        "description": f"{name} by {agent}"}, CELL)
+            store.upsert(task_durations.NAME, {"agent": agent, "name": name, "expected_duration": 5.0, "counter": 10},
+                         CELL)
         other = HUMAN if agent == ROBOT else ROBOT
         for i in tasks:
             for j in names[other]:
-                store.upsert(st.TASK_SYNERGIES, {"agent": agent, "agent_skill": i, "concurrent_agent": other,
+                store.upsert(task_synergies.NAME, {"agent": agent, "agent_skill": i, "concurrent_agent": other,
                                                  "concurrent_skill": j, "synergy": 1.1, "std_err": 0.1, "counter": 5},
                              CELL)
 
@@ -53,8 +54,8 @@ def operations(store: Store, size: int) -> dict[str, Callable[[int], object]]:
     plan = {"recipe": live, "tasks": [{"id": t, "name": "pick_white_box", "agent": HUMAN} for t in tasks]}
     run_doc = {"recipe": live, "status": "running", "plan": plan, "tasks": tasks, "reason": "", "t_start": time.time(),
                "t_end": None, "updated": time.time()}
-    run_id = store.insert_new(st.PLAN_RUNS, run_doc, CELL)
-    store.set_cell_state({"running": [live]}, CELL)
+    run_id = plan_runs.insert_new(store, run_doc, CELL)
+    cell_state.set_running(store, [live], CELL)
 
     def result(i: int) -> dict:
         return {"name": "pick_orange_box", "type": "pick", "agent": ROBOT, "outcome": 1, "recipe": f"{tag}-new",
@@ -62,25 +63,24 @@ def operations(store: Store, size: int) -> dict[str, Callable[[int], object]]:
                 "t_end": 1.5 + i}
 
     return {
-        "task manager: store a result": lambda i: store.insert_results([result(i)], CELL),
-        "task manager: result by key (re-sent request)": lambda i: store.get(st.TASK_RESULTS, f"preload-{i % stored_runs:06d}/t3/0",
-                                                                          cell=CELL),
-        "task manager: task properties": lambda i: store.find(st.TASK_PROPERTIES, cell=CELL),
-        "statistics: results counter (check)": lambda i: store.result_count(CELL),
+        "task manager: store a result": lambda i: task_results.insert(store, [result(i)], CELL),
+        "task manager: result by key (re-sent request)": lambda i: task_results.get(store, f"preload-{i % stored_runs:06d}/t3/0",
+                                                                                    CELL),
+        "task manager: task properties": lambda i: task_properties.by_name(store, CELL),
+        "statistics: results counter (check)": lambda i: task_results.count(store, CELL),
         "dispatcher: accept a plan run": lambda i: (
-            store.set_cell_state({"running": [live, f"{tag}-run{i}"]}, CELL),
-            store.insert_new(st.PLAN_RUNS, {**run_doc, "recipe": f"{tag}-run{i}",
-                                            "plan": {**plan, "recipe": f"{tag}-run{i}"}}, CELL)),
-        "dispatcher: write run state": lambda i: store.replace_by_id(st.PLAN_RUNS, run_id,
-                                                                    {**run_doc, "updated": time.time()}, CELL),
-        "dispatcher: run status (ended run)": lambda i: store.get(st.PLAN_RUNS, f"preload-{i % stored_runs:06d}", cell=CELL),
+            cell_state.set_running(store, [live, f"{tag}-run{i}"], CELL),
+            plan_runs.insert_new(store, {**run_doc, "recipe": f"{tag}-run{i}",
+                                         "plan": {**plan, "recipe": f"{tag}-run{i}"}}, CELL)),
+        "dispatcher: write run state": lambda i: plan_runs.write(store, run_id, {**run_doc, "updated": time.time()}, CELL),
+        "dispatcher: run status (ended run)": lambda i: plan_runs.get(store, f"preload-{i % stored_runs:06d}", CELL),
         "dispatcher: resume (running list, run, its results)": lambda i: [
-            store.get(st.TASK_RESULTS, f"{r}/t{k}/0", cell=CELL)
-            for r in store.cell_state(CELL).get("running", []) if store.get(st.PLAN_RUNS, r, cell=CELL)
+            task_results.get(store, f"{r}/t{k}/0", CELL)
+            for r in cell_state.running(store, CELL) if plan_runs.get(store, r, CELL)
             for k in range(24)],
         "HMI: next tasks of the operator": lambda i: pending_tasks(store, CELL, HUMAN, None, "t0"),
-        "API: synergy matrix (its store read)": lambda i: store.find(st.TASK_SYNERGIES, cell=CELL),
-        "API: a plan run by recipe": lambda i: store.get(st.PLAN_RUNS, live, cell=CELL),
+        "API: synergy matrix (its store read)": lambda i: task_synergies.find(store, CELL),
+        "API: a plan run by recipe": lambda i: plan_runs.get(store, live, CELL),
     }
 
 
@@ -106,7 +106,7 @@ def main() -> int:
         for size in sizes:
             t0 = time.monotonic()
             preload(store, size, CELL)
-            have = store.result_count(CELL)
+            have = task_results.count(store, CELL)
             print(f"{have} results stored ({time.monotonic() - t0:.0f} s to load); measuring", file=sys.stderr, flush=True)
             for name, op in operations(store, size).items():
                 table.setdefault(name, {})[size] = measure(op, args.repeat)

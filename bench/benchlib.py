@@ -17,6 +17,7 @@ sys.path.insert(0, str(REPO))
 
 from services.hrc.stack import Component, components  # noqa: E402
 from services.hrc.supervisor import Supervisor  # noqa: E402
+from services.runtime.collections import plan_runs, task_results  # noqa: E402
 from services.runtime.config import RuntimeConfig  # noqa: E402
 
 
@@ -66,7 +67,7 @@ def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: in
 
     runs = -(-n_results // tasks_per_run)
     for first in range(0, runs, batch // tasks_per_run or 1):
-        docs, plan_runs = [], []
+        docs, runs = [], []
         for r in range(first, min(runs, first + (batch // tasks_per_run or 1))):
             recipe = f"preload-{r:06d}"
             t0 = 1.7e9 + r * 100.0
@@ -77,13 +78,13 @@ def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: in
                              "recipe": recipe, "task_id": tid, "attempt": 0, "idempotency_key": f"{recipe}/{tid}/0",
                              "t_start": t0 + k, "t_end": t0 + k + 0.9, "duration_real": 0.9})
                 tasks[tid] = {"status": "finished", "attempt": 0, "t_start": t0 + k, "t_end": t0 + k + 0.9}
-            plan_runs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,
+            runs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,
                               "updated": t0 + tasks_per_run, "tasks": tasks, "reason": "",
                               "plan": {"recipe": recipe, "tasks": [{"id": t, "name": "pick_orange_box",
                                                                     "agent": "ur5_on_guide"} for t in tasks]}})
-        store.insert_results(docs, cell)
-        for run in plan_runs:
+        task_results.insert(store, docs, cell)
+        for run in runs:
             try:
-                store.insert_new(st.PLAN_RUNS, run, cell)
+                plan_runs.insert_new(store, run, cell)
             except st.Duplicate:
                 pass

@@ -14,6 +14,7 @@ from starlette.concurrency import run_in_threadpool
 from services.runtime import bus as busmod
 from services.runtime import contract
 from services.runtime import store as st
+from services.runtime.collections import cell_model, task_synergies
 
 from .config import ApiConfig
 from .dependencies import ApiState
@@ -34,8 +35,8 @@ ERRORS = {400: "bad request", 401: "write token missing or wrong", 404: "not fou
 
 def create_app(cfg: ApiConfig, with_bus: bool = True) -> FastAPI:
     store = st.Store(cfg)
-    state = ApiState(cfg, store, SynergyCache(store, cfg.api_cache_ttl),
-                     SynergyCache(store, cfg.api_cache_ttl, st.CELL_MODEL, ("agent", "name")))
+    state = ApiState(cfg, store, SynergyCache(lambda cell: task_synergies.find(store, cell), cfg.api_cache_ttl),
+                     SynergyCache(lambda cell: cell_model.find(store, cell), cfg.api_cache_ttl))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):

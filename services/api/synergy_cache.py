@@ -3,20 +3,17 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Any
-
-from services.runtime import store as st
+from typing import Any, Callable
 
 
 class SynergyCache:
-    """A cell's documents of `collection` (task_synergies, cell_model), read once and kept until the statistics service announces a
-    change: the matrix is read far more often than it changes, and a document-store query per
-    request does not scale. After `ttl` (an announcement may be lost) the copy is refreshed in
+    """A cell's documents (`load(cell)`: its task_synergies, or its cell model), read once and kept
+    until the statistics service announces a change: the matrix is read far more often than it
+    changes, and a document-store query per request does not scale. After `ttl` (an announcement may be lost) the copy is refreshed in
     the background while requests keep getting the previous one, so no request waits for it."""
 
-    def __init__(self, store: st.Store, ttl: float, collection: str = st.TASK_SYNERGIES,
-                 sort: tuple[str, ...] = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")):
-        self.store, self.ttl, self.collection, self.sort = store, ttl, collection, [(k, 1) for k in sort]
+    def __init__(self, load: Callable[[str], list[dict[str, Any]]], ttl: float):
+        self.load, self.ttl = load, ttl
         self._docs: dict[str, tuple[float, list[dict[str, Any]]]] = {}
         self._refreshing: set[str] = set()
         self._lock = threading.Lock()
@@ -24,7 +21,7 @@ class SynergyCache:
 
     def _load(self, cell: str) -> list[dict[str, Any]]:
         t = time.monotonic()
-        docs = self.store.find(self.collection, cell=cell, sort=self.sort)
+        docs = self.load(cell)
         with self._lock:
             self._docs[cell] = (t, docs)
             self._refreshing.discard(cell)

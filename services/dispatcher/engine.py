@@ -26,6 +26,7 @@ from typing import Any, Callable
 from services.runtime import clock, contract
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
+from services.runtime.collections import cell_state, plan_runs, task_properties, task_results
 
 from .config import DispatcherConfig
 from .validation import PlanRejected, check_plan, predecessors
@@ -183,7 +184,7 @@ class Dispatcher:
                     batch, self._dirty = self._dirty, {}
                 for recipe, (store_id, doc) in batch.items():
                     try:
-                        self.store.replace_by_id(st.PLAN_RUNS, store_id, doc)
+                        plan_runs.write(self.store, store_id, doc)
                     except st.StoreUnavailable:
                         with self._dirty_lock:  # keep the newest version and try again shortly
                             self._dirty.setdefault(recipe, (store_id, doc))
@@ -197,7 +198,7 @@ class Dispatcher:
                         running = self._with_unwritten(running)
                 if running is not None:
                     try:
-                        self.store.set_cell_state({"running": running})
+                        cell_state.set_running(self.store, running)
                     except st.StoreUnavailable:
                         with self._dirty_lock:
                             if self._running is None:
@@ -207,7 +208,7 @@ class Dispatcher:
     # -- plan submission and commands --------------------------------------------
     def _properties(self) -> dict[str, dict[str, Any]]:
         try:
-            return {p["name"]: p for p in self.store.find(st.TASK_PROPERTIES)}
+            return task_properties.by_name(self.store)
         except st.StoreUnavailable:
             raise RequestError("unavailable", "document store unreachable: cannot check the plan's tasks") from None
 
@@ -238,12 +239,12 @@ class Dispatcher:
                 with self._dirty_lock:
                     running = self._running_recipes() + [recipe]
                     listed = self._with_unwritten(running)
-                self.store.set_cell_state({"running": listed})
+                cell_state.set_running(self.store, listed)
                 with self._dirty_lock:
                     # A list waiting to be written behind is older than this one; the runs this
                     # one lists only until their end is stored are unlisted behind.
                     self._running = running if listed != running else None
-            run.store_id = self.store.insert_new(st.PLAN_RUNS, run.doc())
+            run.store_id = plan_runs.insert_new(self.store, run.doc())
         except st.Duplicate:
             raise RequestError("conflict", f"plan run {recipe!r} exists in the store; use a new recipe") from None
         except st.StoreUnavailable:
@@ -258,7 +259,7 @@ class Dispatcher:
         run = self.runs.get(cmd["recipe"])
         if run is None:
             try:
-                doc = self.store.get(st.PLAN_RUNS, cmd["recipe"], projection={"_id": 0, "cell": 0})
+                doc = plan_runs.get(self.store, cmd["recipe"], bare=True)
             except st.StoreUnavailable:
                 raise RequestError("unavailable", "document store unreachable") from None
             if doc is None:
@@ -301,7 +302,7 @@ class Dispatcher:
         results in the store are the truth about which tasks finished; everything else is
         sent again, flagged as a repeat, and the task manager answers from what it knows."""
         try:
-            docs = [d for d in (self.store.get(st.PLAN_RUNS, rc) for rc in self.store.cell_state().get("running", []))
+            docs = [d for d in (plan_runs.get(self.store, rc) for rc in cell_state.running(self.store))
                     if d is not None and d.get("status") == "running" and d["recipe"] not in self.runs]
             results = {d["recipe"]: self._stored_results(d) for d in docs}
         except st.StoreUnavailable:
@@ -331,8 +332,8 @@ class Dispatcher:
         for tid, ts in doc["tasks"].items():
             attempt = ts.get("attempt", 0)
             while True:
-                r = self.store.get(st.TASK_RESULTS, f"{doc['recipe']}/{tid}/{attempt}",
-                                   projection={"attempt": 1, "outcome": 1, "t_start": 1, "t_end": 1})
+                r = task_results.get(self.store, task_results.attempt_key(doc["recipe"], tid, attempt),
+                                     fields=("attempt", "outcome", "t_start", "t_end"))
                 if r is None:
                     break
                 out[tid] = r
@@ -420,7 +421,7 @@ class Dispatcher:
         self._save(run)
 
     def _goal_id(self, run: Run, tid: str) -> str:
-        return f"{run.recipe}/{tid}/{run.tasks[tid]['attempt']}"
+        return task_results.attempt_key(run.recipe, tid, run.tasks[tid]["attempt"])
 
     def _send(self, run: Run, tid: str, resend: bool = False) -> None:
         t, ts = run.by_id[tid], run.tasks[tid]

@@ -19,6 +19,7 @@ from typing import Any
 from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.bus import Bus
+from services.runtime.collections import task_properties
 from services.runtime.executor import Executor, ExecutorState, Job
 
 from .config import ExecutorConfig
@@ -52,10 +53,10 @@ class SimulatedCell(Executor):
         """Put the cell's task properties in the store; what the store already holds (an
         operator's own edits) is kept. False if the store is unreachable."""
         try:
-            known = {p["name"] for p in self.store.find(st.TASK_PROPERTIES, projection={"name": 1})}
+            known = task_properties.names(self.store)
             for p in self.cell.task_properties():
                 if p["name"] not in known:
-                    self.store.upsert(st.TASK_PROPERTIES, p)
+                    task_properties.put(self.store, p)
             return True
         except st.StoreUnavailable:
             return False

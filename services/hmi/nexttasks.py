@@ -8,6 +8,7 @@ from typing import Any
 from pymongo import errors as mongo_errors
 
 from services.runtime import store as st
+from services.runtime.collections import cell_state, plan_runs, task_properties
 
 from .executor import HumanExecutor
 
@@ -21,9 +22,9 @@ def pending_tasks(store: st.Store, cell: str, agent: str, recipe: str | None,
     """Pending tasks of `agent` after `current_task_id` in plan order (an agent runs its
     tasks in list order), from the run `recipe`, or the latest running one if none is known."""
     if not recipe:  # the newest running run, from the dispatcher's list (no scan of the runs)
-        running = store.cell_state(cell).get("running") or []
+        running = cell_state.running(store, cell)
         recipe = running[-1] if running else None
-    run = store.get(st.PLAN_RUNS, recipe, cell=cell) if recipe else None
+    run = plan_runs.get(store, recipe, cell) if recipe else None
     if run is None:
         return []
     plan_tasks = (run.get("plan") or {}).get("tasks") or []
@@ -37,9 +38,9 @@ def pending_tasks(store: st.Store, cell: str, agent: str, recipe: str | None,
     names = sorted({t["name"] for t in upcoming if t.get("name")})
     descriptions = {}
     for name in names:
-        p = store.get(st.TASK_PROPERTIES, name, cell=cell, projection={"description": 1})
-        if p is not None:
-            descriptions[name] = p.get("description") or ""
+        text = task_properties.description(store, name, cell)
+        if text is not None:
+            descriptions[name] = text
     return [{"source": "plan", "task_id": t.get("id"), "name": t.get("name", ""),
              "description": descriptions.get(t.get("name"), ""), "duration_planned": t.get("duration_planned"),
              "recipe": run.get("recipe")} for t in upcoming]

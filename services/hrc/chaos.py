@@ -47,6 +47,7 @@ from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.access import AUDITOR, OPERATOR
 from services.runtime.bus import Bus
+from services.runtime.collections import plan_runs, task_durations, task_results, task_synergies
 from services.runtime.config import RuntimeConfig
 from services.runtime.lifecycle import check
 
@@ -275,11 +276,11 @@ def statistics_match(store: st.Store, results: list[dict[str, Any]], method: str
     from services.statistics import fit
 
     offline = fit(results, method)
-    key = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")
+    key = task_synergies.KEY
     want_d = {(d["agent"], d["name"]): d for d in offline.task_durations}
     want_s = {tuple(d[k] for k in key): d for d in offline.task_synergies}
-    have_d = {(d["agent"], d["name"]): d for d in store.find(st.TASK_DURATIONS)}
-    have_s = {tuple(d[k] for k in key): d for d in store.find(st.TASK_SYNERGIES)}
+    have_d = {(d["agent"], d["name"]): d for d in task_durations.find(store)}
+    have_s = {tuple(d[k] for k in key): d for d in task_synergies.find(store)}
     if have_d.keys() != want_d.keys() or have_s.keys() != want_s.keys():
         return False, (f"{len(have_d)} durations and {len(have_s)} synergies stored, the offline fit has "
                        f"{len(want_d)} and {len(want_s)}")
@@ -314,10 +315,10 @@ def audit(cfg: RuntimeConfig, observer, plans: int, converge_timeout: float = 18
     with st.Store(cfg) as store:
         while True:
             runs = {d["recipe"]: (d["status"], d.get("reason") or "") for d in _retry(
-                lambda: store.find(st.PLAN_RUNS, projection={"recipe": 1, "status": 1, "reason": 1}))}
+                lambda: plan_runs.find_all(store, ("recipe", "status", "reason")))}
             run_tasks = {d["recipe"]: d["tasks"] for d in _retry(
-                lambda: store.find(st.PLAN_RUNS, {"status": "finished"}, projection={"recipe": 1, "tasks": 1}))}
-            results = _retry(lambda: store.find(st.TASK_RESULTS))
+                lambda: plan_runs.find_all(store, ("recipe", "tasks"), status="finished"))}
+            results = _retry(lambda: task_results.find_all(store))
             keys = Counter(r["idempotency_key"] for r in results)
             stored_ok = {(r["recipe"], r["task_id"], r["attempt"]) for r in results if r.get("outcome") == 1}
             lost_finished = [f"{recipe}/{tid}/{ts.get('attempt', 0)}" for recipe, tasks in run_tasks.items()

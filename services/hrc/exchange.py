@@ -1,4 +1,5 @@
-"""`hrc import` / `hrc export`: mongoexport files <-> the store, idempotently."""
+"""`hrc import` / `hrc export`: mongoexport files <-> the store, idempotently. Like mongoexport
+it works on whole collections by natural key; what a document means is its collection module's."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -6,17 +7,10 @@ from pathlib import Path
 from typing import Any
 
 from services.runtime import extjson, schemas, store as st
+from services.runtime.collections import EXCHANGED, SCHEMAS as COLLECTION_SCHEMAS, task_results
 
-# collection -> schema of its documents
-COLLECTION_SCHEMAS = {
-    st.TASK_PROPERTIES: "task_properties",
-    st.TASK_RESULTS: "task_result",
-    st.TASK_DURATIONS: "task_duration",
-    st.TASK_SYNERGIES: "task_synergy",
-    st.CELL_MODEL: "cell_model",
-    st.PLANS: "plan",
-    st.PLAN_RUNS: "plan_run",
-}
+# An imported document in our spelling, per collection that has another (the authors').
+FROM_AUTHORS = {m.NAME: m.from_authors for m in EXCHANGED if hasattr(m, "from_authors")}
 
 
 class ImportError_(ValueError):
@@ -33,15 +27,8 @@ class ImportReport:
 
 
 def normalise(collection: str, doc: dict[str, Any]) -> dict[str, Any]:
-    """The authors' spellings to ours: synergy was `dynamic_risk`; derived documents had
-    compound `_id`s that carry nothing their fields do not."""
-    doc = dict(doc)
-    if collection == st.TASK_SYNERGIES and "dynamic_risk" in doc:
-        doc.setdefault("synergy", doc["dynamic_risk"])
-        del doc["dynamic_risk"]
-    if collection in (st.TASK_DURATIONS, st.TASK_SYNERGIES, st.CELL_MODEL):
-        doc.pop("_id", None)
-    return doc
+    """The authors' spellings to ours (see each collection's `from_authors`)."""
+    return FROM_AUTHORS[collection](doc) if collection in FROM_AUTHORS else dict(doc)
 
 
 def files_to_import(path: Path, collection: str | None) -> list[tuple[str, Path]]:
@@ -88,8 +75,8 @@ def write_import(store: st.Store, loaded: list[tuple[str, list[dict[str, Any]], 
     reports = []
     for coll, docs, skipped in loaded:
         rep = ImportReport(coll, read=len(docs) + skipped, skipped=skipped)
-        if coll == st.TASK_RESULTS:
-            inserted, dup = store.insert_results(docs, cell)
+        if coll == task_results.NAME:
+            inserted, dup = task_results.insert(store, docs, cell)
             rep.new, rep.present = len(inserted), len(dup)
         else:
             for d in docs:
@@ -107,8 +94,7 @@ def export_cell(store: st.Store, out: Path, cell: str | None = None,
     out.mkdir(parents=True, exist_ok=True)
     counts = {}
     for coll in collections or list(COLLECTION_SCHEMAS):
-        key = [("t_start", 1), ("_id", 1)] if coll == st.TASK_RESULTS else [("_id", 1)]
-        docs = store.find(coll, cell=cell, sort=key)
+        docs = task_results.find_all(store, cell) if coll == task_results.NAME else store.find(coll, cell=cell, sort=[("_id", 1)])
         extjson.write_documents(out / f"{coll}.json", docs)
         counts[coll] = len(docs)
     return counts

@@ -22,8 +22,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from services.clients import DispatcherClient, PlannerClient, RunFailed, StatisticsClient
-from services.runtime import plan_runs
 from services.runtime import store as st
+from services.runtime.collections import cell_model, plan_runs, task_durations, task_results, task_synergies
 from services.runtime.bus import Bus, NoReply, RemoteError
 from services.runtime.config import RuntimeConfig
 from services.runtime.lifecycle import check
@@ -224,7 +224,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     t0 = time.monotonic()
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[stored]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    stored_before = retrying(stop, "counting results", store.result_count)
+    stored_before = retrying(stop, "counting results", lambda: task_results.count(store))
     with Progress(*columns, console=console, transient=False) as progress:
         bar = progress.add_task("plans", total=plans, stored="results stored: 0")
         stored = 0
@@ -238,7 +238,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
             if ended[recipe][0] != "finished":
                 progress.console.print(f"plan {recipe} {ended[recipe][0]}: {ended[recipe][1]}")
             # a run ends once its results are stored
-            stored = retrying(stop, "counting results", lambda: store.result_count() - stored_before)
+            stored = retrying(stop, "counting results", lambda: task_results.count(store) - stored_before)
             status = f"results stored: {stored}"
             if strategy == "designed":  # the run's task times, for the idle gaps (the dispatcher's status)
                 run = retrying(stop, "reading the run", lambda: dispatcher.status(recipe))
@@ -249,7 +249,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
             if follow:
                 retrying(stop, "recomputing the statistics", lambda: statistics.recompute({"method": method}))
                 model_docs = retrying(stop, "reading the cell model",  # one document per task
-                                      lambda: store.find(st.CELL_MODEL, projection={"_id": 0, "cell": 0}))
+                                      lambda: cell_model.find(store, bare=True))
                 point = curve_point(model_docs, None, stored)
                 point["unknown"] += max(0, COEFFICIENTS - point["coefficients"])  # pairs not seen together yet
                 curve.append({**point, "plans": k + 1})
@@ -264,8 +264,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     results = stored
     reply = retrying(stop, "recomputing the statistics", lambda: statistics.recompute({"method": method}))
     durations, synergies = retrying(stop, "reading the statistics", lambda: (
-        store.find(st.TASK_DURATIONS, projection={"_id": 0, "cell": 0}),
-        store.find(st.TASK_SYNERGIES, projection={"_id": 0, "cell": 0})))
+        task_durations.find(store, bare=True), task_synergies.find(store, bare=True)))
     return Campaign(recipes, wall, results, durations, synergies, reply, strategy, curve if follow else None,
                     choice or None, stopped, ended)
 
@@ -311,7 +310,7 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
 
     out.mkdir(parents=True, exist_ok=True)
     retrying(stop, "exporting the statistics",
-             lambda: export_cell(store, out, cfg.cell, [st.TASK_DURATIONS, st.TASK_SYNERGIES]))
+             lambda: export_cell(store, out, cfg.cell, [task_durations.NAME, task_synergies.NAME]))
     first = next((r for r in camp.recipes if camp.ended.get(r, ("finished",))[0] == "finished"), camp.recipes[0])
     charts = {"durations.png": {"kind": "durations"}, "synergy_bars.png": {"kind": "synergy_bars"},
               f"synergy_heatmap_{ROBOT}.png": {"kind": "synergy_heatmap", "agent": ROBOT, "concurrent_agent": HUMAN},

@@ -388,8 +388,8 @@ def experiment_compare(
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
     from services.planner.errors import PlanningError
-    from services.runtime import store as st
     from services.runtime.bus import Bus
+    from services.runtime.collections import task_synergies
     from services.runtime.config import REPO_ROOT
     from services.runtime.lifecycle import work_until_stopped
     from services.runtime.store import Store
@@ -407,7 +407,7 @@ def experiment_compare(
     with _experiment_stack() as (cfg, console, stop, sup):
         def comparison():
             with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
-                if not exp.retrying(stop, "reading the synergies", lambda: store.count(st.TASK_SYNERGIES)):
+                if not exp.retrying(stop, "reading the synergies", lambda: task_synergies.count(store)):
                     console.print(f"no synergies in the store for cell {cfg.cell}: learning them from "
                                   f"{learn_plans} random plans")
                     camp = exp.run_campaign(cfg, bus, store, learn_plans, seed, console, stop=stop)

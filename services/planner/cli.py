@@ -236,13 +236,12 @@ def _store_plan(store, plan, goal_obj: Goal, replan: bool) -> str:
 
     from services.runtime import clock
     from services.runtime import store as st
-
-    from .storage import plan_document
+    from services.runtime.collections import plans
 
     plan_id = "p-" + uuid.uuid4().hex[:12]
     plan.planner.update(goal=goal_obj.to_dict(), replan=replan, created=clock.now(), plan_id=plan_id)
     try:
-        store.upsert(st.PLANS, plan_document(plan.to_dict(), plan_id))
+        plans.put(store, plans.document(plan.to_dict(), plan_id))
     except st.StoreUnavailable as exc:
         _unreachable(store, exc)
     return plan_id
@@ -258,7 +257,7 @@ def _dispatch(cfg, store, doc: dict, run_timeout: float) -> None:
     from services.runtime.access import OPERATOR
     from services.runtime.bus import Bus, BusError, RemoteError
     from services.runtime.lifecycle import Stopped, work_until_stopped
-    from services.runtime.plan_runs import executed_makespan
+    from services.runtime.collections.plan_runs import executed_makespan
     from services.runtime.service import stop_event
 
     recipe = doc["recipe"]

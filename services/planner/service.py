@@ -30,6 +30,7 @@ from services.clients import DispatcherClient
 from services.runtime import clock, contract, schemas
 from services.runtime import store as st
 from services.runtime.bus import Bus, BusError, RemoteError, RequestError
+from services.runtime.collections import plans
 
 from .errors import PlanningError
 from .exploration import explore
@@ -37,7 +38,7 @@ from .goal import goal_from_dict, parse_goal_text
 from .prediction import DEFAULT_SAMPLES
 from .replan import RunTracker, replan_run
 from .solver import MODES, solve_goal
-from .storage import DEFAULT_MODEL, load_model, load_properties, plan_document
+from .storage import DEFAULT_MODEL, load_model, load_properties
 
 log = logging.getLogger("planner")
 
@@ -106,10 +107,10 @@ class PlannerService:
         plan_id = new_plan_id()
         plan.planner.update(goal=goal.to_dict(), replan=bool(req.get("replan", True)), created=clock.now(),
                             plan_id=plan_id, **({"warnings": warnings} if warnings else {}))
-        doc = plan_document(plan.to_dict(), plan_id)
+        doc = plans.document(plan.to_dict(), plan_id)
         schemas.validate("plan", doc)
         try:
-            self.store.upsert(st.PLANS, doc)
+            plans.put(self.store, doc)
         except st.StoreUnavailable:
             raise RequestError("unavailable", "document store unreachable: the plan was computed but not stored") from None
         log.info("plan computed", extra={"plan_id": plan_id, "mode": mode, "tasks": len(doc["tasks"]),

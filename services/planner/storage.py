@@ -1,19 +1,15 @@
 """The planner's inputs from the document store: task properties, durations and synergies of a cell."""
 from __future__ import annotations
 
-from typing import Any
-
 from services.runtime import store as st
+from services.runtime.collections import cell_model, task_durations, task_properties, task_synergies
 
 from .errors import PlanningError
 from .goal import TaskProperties, task_properties_from_documents
 from .model import CellModel
 
-_SKIP = {"_id": 0}
-
-
 def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskProperties]:
-    docs = store.find(st.TASK_PROPERTIES, cell=cell, projection=_SKIP)
+    docs = task_properties.find(store, cell, bare=True)
     if not docs:
         raise PlanningError(f"no task properties in the store for cell {cell or store.cfg.cell!r}: import them "
                             f"(hrc import) or start the executor, which registers its skills")
@@ -36,9 +32,9 @@ def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_M
     if source not in MODEL_SOURCES:
         raise PlanningError(f"unknown model {source!r}; expected one of {', '.join(MODEL_SOURCES)}")
     if source == "cell_model":
-        docs = store.find(st.CELL_MODEL, cell=cell, projection=_SKIP)
+        docs = cell_model.find(store, cell, bare=True)
         if any(d.get("nominal") for d in docs):
-            return CellModel.from_cell_model(docs, store.find(st.TASK_DURATIONS, cell=cell, projection=_SKIP))
+            return CellModel.from_cell_model(docs, task_durations.find(store, cell, bare=True))
     model = _paper_model(store, cell)
     if source == "cell_model":
         model.warnings.append("no cell model in the store yet (the statistics service writes it from the stored "
@@ -47,16 +43,12 @@ def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_M
 
 
 def _paper_model(store: st.Store, cell: str | None) -> CellModel:
-    durations = store.find(st.TASK_DURATIONS, cell=cell, projection=_SKIP)
+    durations = task_durations.find(store, cell, bare=True)
     if not durations:
         raise PlanningError(f"no task durations in the store for cell {cell or store.cfg.cell!r}: import them "
                             f"(hrc import) or learn them (hrc experiment learn)")
-    synergies = store.find(st.TASK_SYNERGIES, cell=cell, projection=_SKIP)
+    synergies = task_synergies.find(store, cell, bare=True)
     model = CellModel.from_documents(durations, synergies)
     model.info = {"source": "paper"}
     return model
 
-
-def plan_document(plan_dict: dict[str, Any], plan_id: str) -> dict[str, Any]:
-    """What the `plans` collection keeps of a computed plan (schema `plan`, natural key plan_id)."""
-    return {"plan_id": plan_id, **{k: v for k, v in plan_dict.items() if k != "plan_id"}}

@@ -8,13 +8,13 @@ Every keyed document's `_id` is its natural key (`<cell>/<key>`, see `doc_id`), 
 read and write by `_id`: the embedded store hands only `_id` filters to SQLite and decodes the whole
 collection for any other, so a lookup by any other field costs more with every document stored.
 Counts the services need often are kept as counters in `cell_state` instead of counted.
+
+What each collection holds, and how it is written and queried, is its own module's business
+(services.runtime.collections); this module knows natural keys and plain CRUD only.
 """
 from __future__ import annotations
 
-import hashlib
-import json
-from datetime import datetime
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterator
 from urllib.parse import quote
 
 import pymongo
@@ -55,6 +55,7 @@ Duplicate = errors.DuplicateKeyError
 # acknowledges a write before its journal is on disk (up to 100 ms later), so a power cut could
 # lose it. The embedded docstore commits every write to disk anyway and accepts the option.
 JOURNALED = WriteConcern(j=True)
+BARE = {"_id": 0, "cell": 0}  # a projection: the document without the store's own fields
 ID_SCHEME = 2  # version of the _id scheme; stores written before it are migrated once
 
 
@@ -70,17 +71,6 @@ def doc_id(collection: str, cell: str, doc: dict[str, Any] | None = None, *value
     if len(parts) == 1:
         return f"{cell}/{parts[0]}"
     return "/".join([cell, *(quote(str(v), safe="") for v in parts)])
-
-
-def result_key(doc: dict[str, Any]) -> str:
-    """Idempotency key of a result: the one it carries, else one derived from the
-    authors' ObjectId, else from its content (so re-importing a file stores nothing twice)."""
-    if doc.get("idempotency_key"):
-        return str(doc["idempotency_key"])
-    if doc.get("_id") is not None:
-        return f"import:{doc['_id']}"
-    basis = json.dumps([doc.get(k) for k in ("recipe", "agent", "name", "t_start", "t_end")], default=str)
-    return "content:" + hashlib.sha1(basis.encode()).hexdigest()
 
 
 class Store:
@@ -149,68 +139,13 @@ class Store:
                                            upsert=True)
         self.db[META].replace_one({"_id": "id_scheme"}, {"version": ID_SCHEME}, upsert=True)
 
-    # -- results: append-only, exactly once -----------------------------------
-    def insert_results(self, docs: Iterable[dict[str, Any]], cell: str | None = None) -> tuple[list[str], list[str]]:
-        """Insert results; returns (inserted keys, duplicate keys). A duplicate (same
-        idempotency key in the cell) is reported, never stored twice."""
-        cell = cell or self.cfg.cell
-        batch = []
-        for d in docs:
-            doc = {k: v for k, v in d.items() if k != "_id"}
-            doc["cell"] = cell
-            doc["idempotency_key"] = result_key(d)
-            doc["_id"] = doc_id(TASK_RESULTS, cell, doc)
-            if isinstance(doc.get("date"), str):  # JSON messages carry ISO dates; store BSON dates
-                try:
-                    doc["date"] = datetime.fromisoformat(doc["date"].replace("Z", "+00:00"))
-                except ValueError:
-                    pass
-            batch.append(doc)
-        if not batch:
-            return [], []
-        keys = [d["idempotency_key"] for d in batch]
-        rejected: set[int] = set()
-        try:
-            results = self._journaled(TASK_RESULTS)
-            if len(batch) == 1:  # the task manager's case: cheaper than a bulk of one
-                results.insert_one(batch[0])
-            else:
-                results.insert_many(batch, ordered=False)
-        except errors.DuplicateKeyError:
-            rejected = {0}
-        except errors.BulkWriteError as exc:
-            other = [e for e in exc.details.get("writeErrors", []) if e.get("code") != 11000]
-            if other:
-                raise
-            rejected = {e["index"] for e in exc.details["writeErrors"]}
-        inserted = [k for i, k in enumerate(keys) if i not in rejected]
-        dup = [k for i, k in enumerate(keys) if i in rejected]
-        if inserted:
-            # After the insert, so the counter never exceeds what is stored; a writer killed in
-            # between leaves it short by that batch (a lost announcement of those results would
-            # then go unseen by the statistics' check until its next full recompute).
-            self.db[CELL_STATE].update_one({"_id": cell}, {"$inc": {"task_results": len(inserted)},
-                                                           "$setOnInsert": {"cell": cell}}, upsert=True)
-        return inserted, dup
-
-    def result_count(self, cell: str | None = None) -> int:
-        """Results stored in the cell, from its counter (not counted: see insert_results)."""
-        state = self.cell_state(cell)
-        return int(state.get("task_results", 0))
-
-    def cell_state(self, cell: str | None = None) -> dict[str, Any]:
-        return self.db[CELL_STATE].find_one({"_id": cell or self.cfg.cell}) or {}
-
-    def set_cell_state(self, fields: dict[str, Any], cell: str | None = None) -> None:
-        cell = cell or self.cfg.cell
-        self.db[CELL_STATE].update_one({"_id": cell}, {"$set": {**fields, "cell": cell}}, upsert=True)
-
     # -- keyed documents: upsert by natural key --------------------------------
     def _body(self, doc: dict[str, Any], cell: str | None) -> dict[str, Any]:
         """The document as stored: in its cell, without an _id of its own (the caller sets it)."""
         return {**{k: v for k, v in doc.items() if k != "_id"}, "cell": cell or self.cfg.cell}
 
-    def _journaled(self, collection: str):
+    def journaled(self, collection: str):
+        """The collection, for writes acknowledged only once in the journal (JOURNALED)."""
         return self.db.get_collection(collection, write_concern=JOURNALED)
 
     def upsert(self, collection: str, doc: dict[str, Any], cell: str | None = None) -> bool:
@@ -224,7 +159,7 @@ class Store:
         its _id, once it is in the journal."""
         body = self._body(doc, cell)
         body["_id"] = doc_id(collection, body["cell"], body)
-        return self._journaled(collection).insert_one(body).inserted_id
+        return self.journaled(collection).insert_one(body).inserted_id
 
     def get(self, collection: str, *key: Any, cell: str | None = None,
             projection: dict[str, int] | None = None) -> dict[str, Any] | None:

@@ -27,6 +27,7 @@ from typing import Any
 from services.runtime import clock, contract
 from services.runtime import store as st
 from services.runtime.bus import Bus, RequestError
+from services.runtime.collections import cell_model as stored_cell_model, task_durations, task_results, task_synergies
 from services.runtime.synergy_matrix import cell_model_synergies
 
 from . import IncrementalFit, InvalidResultError, ResultTable, fit
@@ -38,7 +39,7 @@ log = logging.getLogger("statistics")
 
 CHART_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 FIT_FIELDS = ("name", "agent", "outcome", "recipe", "t_start", "t_end")
-RESULT_FIELDS = {"_id": 1, "idempotency_key": 1, **{f: 1 for f in FIT_FIELDS}}
+RESULT_FIELDS = ("_id", "idempotency_key", *FIT_FIELDS)
 
 
 class StatisticsService:
@@ -100,7 +101,7 @@ class StatisticsService:
             self._during_rebuild = []
         try:
             inc, seen = IncrementalFit(), {}
-            for d in self.store.scan(st.TASK_RESULTS, projection=RESULT_FIELDS):
+            for d in task_results.scan(self.store, RESULT_FIELDS):
                 self._add(inc, seen, d)
         except BaseException:
             with self._lock:
@@ -182,12 +183,12 @@ class StatisticsService:
         t0 = time.perf_counter()
         model = self._cell_model(force or self.method == ROBUST)  # robust task_synergies are the cell model's
         durations, synergies, n = self._compute(model)
-        written = [(st.TASK_DURATIONS, durations), (st.TASK_SYNERGIES, synergies)]
+        written = [(task_durations, durations), (task_synergies, synergies)]
         if model is not None:
-            written.append((st.CELL_MODEL, model))
+            written.append((stored_cell_model, model))
         try:
             for coll, docs in written:
-                self._written[coll] = self.store.replace_all(coll, docs, previous=self._written.get(coll))
+                self._written[coll.NAME] = coll.replace_all(self.store, docs, previous=self._written.get(coll.NAME))
         except st.StoreUnavailable:
             self._written.clear()  # unknown what reached the store: compare with it in full next time
             raise
@@ -218,11 +219,11 @@ class StatisticsService:
                     last_check, check_every = now, self.cfg.statistics_reconcile
                     with self._lock:
                         counted = len(self._seen)
-                    stored = self.store.result_count()  # the cell's counter: no count of the collection
+                    stored = task_results.count(self.store)  # the cell's counter: no count of the collection
                     # Results stored a moment ago may still be on their way here: only results that
                     # were stored one whole period ago and are still not counted (an announcement
                     # lost) mean a rebuild. The counter never runs ahead of the store (it can fall
-                    # short, see Store.insert_results), so a rebuild always catches up with it.
+                    # short, see task_results.insert), so a rebuild always catches up with it.
                     if behind is not None and counted < behind:
                         log.info("stored results not announced here; rebuilding",
                                  extra={"stored": stored, "counted": counted})
@@ -281,7 +282,7 @@ class StatisticsService:
                         raise RequestError("invalid", "a timeline needs `recipe`")
                     data = charts.timeline_chart(results, req["recipe"], fmt)
             else:
-                docs = self.store.find(st.TASK_SYNERGIES)
+                docs = task_synergies.find(self.store)
                 if not docs:
                     raise RequestError("not_found", "no synergies in this cell yet")
                 if kind == "synergy_bars":

@@ -20,6 +20,7 @@ from typing import Any
 from services.runtime import contract
 from services.runtime import store as st
 from services.runtime.bus import Bus
+from services.runtime.collections import task_properties, task_results
 
 from .config import TaskManagerConfig
 from .journal import ResultJournal, journal_path
@@ -31,7 +32,7 @@ STORE_BATCH = 500     # results per store write
 
 
 def goal_id(req: dict[str, Any]) -> str:
-    return f"{req['recipe']}/{req['task_id']}/{req['attempt']}"
+    return task_results.attempt_key(req["recipe"], req["task_id"], req["attempt"])
 
 
 class TaskManager:
@@ -118,7 +119,7 @@ class TaskManager:
 
     def refresh_properties(self) -> bool:
         try:
-            self.properties = {p["name"]: p for p in self.store.find(st.TASK_PROPERTIES)}
+            self.properties = task_properties.by_name(self.store)
             return True
         except st.StoreUnavailable:
             return False
@@ -174,7 +175,7 @@ class TaskManager:
 
     def _stored_result(self, gid: str) -> dict[str, Any] | None:
         try:
-            return self.store.get(st.TASK_RESULTS, gid)
+            return task_results.get(self.store, gid)
         except st.StoreUnavailable:
             return None  # the journal's copy, if any, is already in self.done
 
@@ -231,7 +232,7 @@ class TaskManager:
                 self._wake.clear()
                 continue
             try:
-                self.store.insert_results(batch, self.cfg.cell)
+                task_results.insert(self.store, batch, self.cfg.cell)
             except st.StoreUnavailable:
                 if not down:
                     log.warning("store unreachable; results kept in the journal", extra={"results": len(batch)})

@@ -16,6 +16,7 @@ import pytest
 
 from harness import REPO
 from services.hrc import chaos
+from services.runtime.collections import task_results
 from services.runtime.config import RuntimeConfig
 from services.runtime.store import Store
 from services.task_manager import journal_path
@@ -44,7 +45,7 @@ def test_audit_finds_what_was_lost_duplicated_or_left_unexplained(stack_env, tmp
         store.insert_new("plan_runs", {"recipe": "r2", "status": "aborted", "reason": "task a failed: x", "tasks": {}})
         store.insert_new("plan_runs", {"recipe": "r3", "status": "aborted", "reason": "", "tasks": {}})
         # r1/b's success never stored; r2/a succeeded twice (two attempts)
-        store.insert_results([result("r1", "a", 0), result("r2", "a", 0, t=10), result("r2", "a", 1, t=20)])
+        task_results.insert(store, [result("r1", "a", 0), result("r2", "a", 0, t=10), result("r2", "a", 1, t=20)])
         observer = FakeObserver({"r1/a/0": 1, "r2/a/0": 1, "r9/x/0": 1}, {"r1/a/0": 1, "r1/b/0": 1})
         a = chaos.audit(cfg, observer, plans=3, converge_timeout=0)
         assert a.lost_told == ["r1/b/0"] and a.lost_reported == ["r9/x/0"] and a.lost_finished == ["r1/b/0"]

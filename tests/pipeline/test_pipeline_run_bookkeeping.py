@@ -12,6 +12,7 @@ from harness import wait_until
 from support.pipeline import HUMAN, ROBOT, SCRIPTED_ALIVE, EventLog, import_properties, start_pipeline, submit, wait_alive
 from services.clients import DispatcherClient
 from services.runtime.bus import Bus
+from services.runtime.collections import cell_state
 from services.runtime.store import Store
 
 PERSIST = 1.5  # s the dispatcher coalesces its writes over: long, so that a plan fits in the window
@@ -65,7 +66,7 @@ def test_a_run_accepted_just_after_another_ended_is_resumed_by_a_restarted_dispa
     submit(bus, {"recipe": "r-next", "tasks": [{"id": "h1", "name": "pick_white_box", "agent": HUMAN}]})
     time.sleep(2 * PERSIST + 0.5)  # every write behind done
     with Store(cfg) as store:
-        assert store.cell_state()["running"] == ["r-next"]
+        assert cell_state.get(store)["running"] == ["r-next"]
     procs["dispatcher"].kill9()
     procs["dispatcher"].start()
     assert events.wait_for("r-next", timeout=60)["event"] == "finished"

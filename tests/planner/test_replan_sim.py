@@ -16,6 +16,7 @@ from services.clients import DispatcherClient, PlannerClient
 from services.runtime import store as st
 from services.runtime.access import OPERATOR, hmi_identity
 from services.runtime.bus import Bus
+from services.runtime.collections import task_results
 from services.runtime.store import Store
 
 ROBOT, HUMAN = "ur5_on_guide", "human_right_arm"
@@ -44,7 +45,7 @@ def simcell(start, stack_env, cfg, tmp_path):
     import_properties(env)
     with Store(cfg) as store:
         store.ensure_indexes()
-        store.insert_results(history())
+        task_results.insert(store, history())
     hmi_port = free_port()
     start([sys.executable, "-m", "services.statistics"], {**env, "HRC_STATISTICS_WRITE_INTERVAL": "0.1"}, "statistics")
     start([sys.executable, "-m", "services.planner"],

@@ -6,6 +6,7 @@ from pymongo import monitoring
 
 from services.runtime import schemas
 from services.runtime import store as st
+from services.runtime.collections import cell_state, task_results
 from services.runtime.store import Store
 
 
@@ -35,8 +36,8 @@ def test_results_and_accepted_plan_runs_are_acknowledged_from_the_journal(cfg):
     inserts = Inserts()
     with Store(cfg, event_listeners=[inserts]) as store:
         store.ensure_indexes()
-        assert store.insert_results([result(0)]) == (["r/t0/0"], [])                       # the task manager's one
-        assert store.insert_results([result(1), result(2), result(0)]) == (["r/t1/0", "r/t2/0"], ["r/t0/0"])
+        assert task_results.insert(store, [result(0)]) == (["r/t0/0"], [])                       # the task manager's one
+        assert task_results.insert(store, [result(1), result(2), result(0)]) == (["r/t1/0", "r/t2/0"], ["r/t0/0"])
         store.insert_new(st.PLAN_RUNS, {"recipe": "r", "status": "running"})
         with pytest.raises(st.Duplicate):
             store.insert_new(st.PLAN_RUNS, {"recipe": "r", "status": "running"})
@@ -54,10 +55,10 @@ def test_keyed_documents_are_found_by_their_natural_key_as_id(cfg):
                                          "concurrent_skill": "z", "synergy": 1.2})
         assert store.get(st.TASK_SYNERGIES, "a", "x/y", "b", "z")["synergy"] == 1.2
         assert store.get(st.TASK_SYNERGIES, "a", "x", "y/b", "z") is None  # a / inside a field stays apart
-        store.insert_results([result(0), result(1), result(0)])
+        task_results.insert(store, [result(0), result(1), result(0)])
         assert store.get(st.TASK_RESULTS, "r/t1/0")["_id"] == f"{cfg.cell}/r/t1/0"
-        assert store.result_count() == 2  # the duplicate is not counted
-        schemas.validate("cell_state", store.cell_state())
+        assert task_results.count(store) == 2  # the duplicate is not counted
+        schemas.validate("cell_state", cell_state.get(store))
         assert store.delete(st.TASK_PROPERTIES, "pick_blue_box") and store.get(st.TASK_PROPERTIES, "pick_blue_box") is None
 
 
@@ -71,7 +72,7 @@ def test_a_store_from_before_the_id_scheme_is_migrated_once(cfg):
         store.ensure_indexes()
         assert store.get(st.PLAN_RUNS, "old")["status"] == "finished"
         assert [store.get(st.TASK_RESULTS, f"r/t{i}/0")["task_id"] for i in range(3)] == ["t0", "t1", "t2"]
-        assert store.count(st.TASK_RESULTS) == 3 and store.result_count() == 3
+        assert store.count(st.TASK_RESULTS) == 3 and task_results.count(store) == 3
         schemas.validate("store_meta", store.db[st.META].find_one({"_id": "id_scheme"}))
         store.ensure_indexes()  # the marker: nothing moves, nothing is counted twice
-        assert store.count(st.TASK_RESULTS) == 3 and store.result_count() == 3
+        assert store.count(st.TASK_RESULTS) == 3 and task_results.count(store) == 3

@@ -12,6 +12,7 @@ from harness import SAFETY_AREAS, wait_until
 from services.clients import StatisticsClient
 from services.runtime import contract, extjson, schemas
 from services.runtime.bus import Bus, RemoteError
+from services.runtime.collections import task_results
 from services.runtime.store import Store
 
 
@@ -66,7 +67,7 @@ def test_new_results_update_incrementally_once_each(stats, cfg):
     before = by_key(store.find("task_durations"), "agent", "name")[("human_right_arm", "pick_white_box")]
     result = {"name": "pick_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "new-run",
               "t_start": 2e9, "t_end": 2e9 + 100.0, "idempotency_key": "new-run/a/0", "cell": store.cfg.cell}
-    inserted, _ = store.insert_results([result])
+    inserted, _ = task_results.insert(store, [result])
     assert inserted
     with Bus(cfg, "task_manager") as bus:  # the one identity that announces stored results
         for _ in range(3):  # announced three times (e.g. a re-sent message): counted once
@@ -121,7 +122,7 @@ def test_cell_model_kept_current_from_every_stored_result(stats, cfg):
         assert d["synergy"] == pytest.approx(paper[k]["synergy"], rel=1e-7)
     result = {"name": "place_white_box", "agent": "human_right_arm", "outcome": 1, "recipe": "model-run",
               "t_start": 2e9, "t_end": 2e9 + 4.9, "idempotency_key": "model-run/a/0", "cell": store.cfg.cell}
-    assert store.insert_results([result])[0]
+    assert task_results.insert(store, [result])[0]
     with Bus(cfg, "task_manager") as announcer:  # the one identity that announces stored results
         announcer.publish(contract.RESULTS_STORED, {"result": result})
 
@@ -156,7 +157,7 @@ def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
             for d in res.documents(with_ids=False):
                 n = int(d["recipe"].rsplit("_", 1)[1])
                 docs.append({**d, "recipe": f"{campaign}-{n:03d}", "idempotency_key": f"{campaign}/{len(docs)}"})
-        inserted, _ = store.insert_results(docs)
+        inserted, _ = task_results.insert(store, docs)
         assert len(inserted) == len(docs)
         with Bus(cfg, "task_manager") as tm:  # announced as the task manager does
             for d in docs:

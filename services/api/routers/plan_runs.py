@@ -4,7 +4,7 @@ from typing import Annotated, Literal, Optional
 
 from fastapi import Query
 
-from services.runtime import store as st
+from services.runtime.collections import plan_runs
 from services.runtime.extjson import to_plain
 
 from ..dependencies import WRITER, Cell, Forward, Router, Store, found
@@ -26,15 +26,12 @@ def list_plan_runs(store: Store, cell: Cell,
                    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0) -> list[PlanRunSummary]:
     """The cell's plan runs, newest first, without their plans."""
-    filt = {"status": status} if status else {}
-    docs = store.find(st.PLAN_RUNS, filt, cell, sort=[("t_start", -1)], skip=offset, limit=limit,
-                      projection={"plan": 0})
-    return [to_plain(d) for d in docs]
+    return [to_plain(d) for d in plan_runs.page(store, cell, status, offset, limit)]
 
 
 @router.get("/{recipe}")
 def get_plan_run(recipe: str, store: Store, cell: Cell) -> PlanRun:
-    return to_plain(found(store.get(st.PLAN_RUNS, recipe, cell=cell), f"plan run {recipe!r}", cell))
+    return to_plain(found(plan_runs.get(store, recipe, cell), f"plan run {recipe!r}", cell))
 
 
 @router.post("/{recipe}/cancel", dependencies=WRITER)

@@ -5,7 +5,7 @@ from typing import Annotated, Optional
 
 from fastapi import Body, Path
 
-from services.runtime import store as st
+from services.runtime.collections import plans
 from services.runtime.extjson import to_plain
 
 from ..dependencies import WRITER, Cell, Forward, Router, Store, found
@@ -26,7 +26,7 @@ def create_plan(request: SolveRequest, services: Forward) -> Plan:
 
 @router.get("/{plan_id}")
 def get_plan(plan_id: PlanId, store: Store, cell: Cell) -> Plan:
-    return to_plain(found(store.get(st.PLANS, plan_id, cell=cell), f"plan {plan_id!r}", cell))
+    return to_plain(found(plans.get(store, plan_id, cell), f"plan {plan_id!r}", cell))
 
 
 @router.post("/{plan_id}/dispatch", status_code=202, dependencies=WRITER)
@@ -35,7 +35,7 @@ def dispatch_plan(plan_id: PlanId, store: Store, services: Forward,
     """Run a stored plan: it goes to the dispatcher as a new plan run (a fresh recipe unless the body
     names one: `{"recipe": ...}`; `{"replan": false}` keeps the planner from re-planning it)."""
     given = options.sent() if options else {}
-    doc = to_plain(found(store.get(st.PLANS, plan_id, cell=services.cell), f"plan {plan_id!r}", services.cell))
+    doc = to_plain(found(plans.get(store, plan_id, services.cell), f"plan {plan_id!r}", services.cell))
     plan = {k: doc[k] for k in ("tasks", "planner", "policy") if k in doc}
     plan.update(recipe=given.get("recipe") or f"{plan_id}.r{uuid.uuid4().hex[:8]}", cell=services.cell,
                 plan_id=plan_id)

@@ -4,7 +4,7 @@ from typing import Annotated, Literal, Optional
 
 from fastapi import Body, HTTPException, Query
 
-from services.runtime import store as st
+from services.runtime.collections import task_durations
 from services.runtime.extjson import to_plain
 from services.runtime.synergy_matrix import cell_model_synergies, synergy_matrix
 
@@ -17,8 +17,7 @@ AgentName = Annotated[str, Query(min_length=1, max_length=128)]
 
 @router.get("/task-durations")
 def list_durations(store: Store, cell: Cell, agent: NameFilter = None, name: NameFilter = None) -> list[TaskDuration]:
-    filt = {k: v for k, v in {"agent": agent, "name": name}.items() if v is not None}
-    return [to_plain(d) for d in store.find(st.TASK_DURATIONS, filt, cell, sort=[("agent", 1), ("name", 1)])]
+    return [to_plain(d) for d in task_durations.find(store, cell, agent=agent, name=name)]
 
 
 def _synergies(state: State, cell: str, **want: Optional[str]) -> list[dict]:

@@ -4,7 +4,7 @@ from typing import Annotated, Any, Optional
 
 from fastapi import Body, HTTPException, Query
 
-from services.runtime import store as st
+from services.runtime.collections import task_results
 from services.runtime.extjson import to_plain
 
 from ..dependencies import WRITER, Cell, NameFilter, Router, Store
@@ -33,11 +33,8 @@ def list_results(
                                               "outcome": outcome}.items() if v is not None}
     if t_from is not None or t_to is not None:
         filt["t_start"] = {k: v for k, v in (("$gte", t_from), ("$lt", t_to)) if v is not None}
-    total = store.count(st.TASK_RESULTS, filt, cell) if filt else store.result_count(cell)
-    if after is not None:
-        items = store.find(st.TASK_RESULTS, {**filt, "_id": {"$gt": after}}, cell, sort=[("_id", 1)], limit=limit)
-    else:
-        items = store.find(st.TASK_RESULTS, filt, cell, sort=[("t_start", 1), ("_id", 1)], skip=offset, limit=limit)
+    total = task_results.count(store, cell, **filt)
+    items = task_results.page(store, cell, after=after, offset=offset, limit=limit, **filt)
     page = {"total": total, "limit": limit, "offset": offset, "items": [to_plain(d) for d in items]}
     if after is not None or len(items) == limit:
         page["next"] = items[-1]["_id"] if len(items) == limit else None
@@ -51,5 +48,5 @@ def add_results(docs: Annotated[list[TaskResultBody], Body(max_length=10000)], s
     Like imported ones, they reach the statistics by its reconcile pass: only the task
     manager announces stored results on the bus (services.runtime.access)."""
     valid = [d.document("task_result", f"item {i}") for i, d in enumerate(docs)]
-    inserted, duplicates = store.insert_results(valid, cell)
+    inserted, duplicates = task_results.insert(store, valid, cell)
     return InsertReport(inserted=len(inserted), duplicates=duplicates)
