@@ -321,7 +321,8 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
         (out / name).write_bytes(base64.b64decode(reply["data"]))
     convergence = None
     if len(camp.recipes) >= 2:  # every learning campaign of the cell against the longest, refitted plan by plan
-        reply = StatisticsClient(bus).chart({"kind": "convergence"}, timeout=300)
+        reply = retrying(stop, "drawing convergence.png",
+                         lambda: StatisticsClient(bus).chart({"kind": "convergence"}, timeout=300), timeout=600)
         (out / "convergence.png").write_bytes(base64.b64decode(reply["data"]))
         convergence = "convergence.png"
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))

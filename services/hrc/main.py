@@ -238,13 +238,18 @@ def _import_when_up(cfg: RuntimeConfig, loaded, stop) -> None:
 
 
 def _stack_running(cfg: RuntimeConfig) -> bool:
-    """Whether every service of a stack is alive on the configured router."""
+    """Whether a stack runs: a live supervisor (`hrc up`, or an experiment's own stack) keeps the
+    state file of this data folder, even while a fault has some of its services restarting, or
+    every service of a stack is alive on the configured router."""
     import zenoh
 
     from services.runtime.bus import Bus
 
     from . import stack
+    from .supervisor import live_supervisor
 
+    if live_supervisor(Path(cfg.data_dir) / "stack.json") is not None:
+        return True
     try:
         with Bus(cfg, OPERATOR) as bus:
             return set(stack.alive_names(cfg)) <= bus.alive_services(1.0)

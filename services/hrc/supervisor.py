@@ -7,8 +7,8 @@ SIGKILL for any still there after the grace.
 """
 from __future__ import annotations
 
-import json
 import functools
+import json
 import logging
 import os
 import signal
@@ -47,6 +47,24 @@ def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
             return True
     except OSError:
         return False
+
+
+def live_supervisor(state_file: Path) -> int | None:
+    """The pid of the live supervisor, other than this process, whose state file this is; None
+    when there is none (no file, or the one who wrote it is gone)."""
+    try:
+        pid = int(json.loads(state_file.read_text())["supervisor"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if pid == os.getpid():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:  # alive, another user's
+        pass
+    return pid
 
 
 class Supervisor:

@@ -211,6 +211,7 @@ class Bus:
         timeout = door.timeout if timeout is None else timeout
         schemas.validate(door.schema, message)
         key = door.key(cell or self.cfg.cell, **fields)
+        t0 = time.monotonic()
         replies = self._session.get(key, payload=_encode(message), timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
@@ -226,6 +227,9 @@ class Bus:
                     raise NoReply(f"{key} did not answer within {timeout:g} s") from None
                 raise RemoteError("error", raw.decode(errors="replace")) from None
             raise RemoteError(err.get("code", "error"), err.get("reason", ""))
+        waited = time.monotonic() - t0
+        if waited < timeout * 0.9:  # ended early: nobody serves the key, or its server went away meanwhile
+            raise NoReply(f"no reply from {key}: nobody answered (after {waited:.1f} s)")
         raise NoReply(f"no reply from {key} within {timeout:g} s")
 
     # -- liveliness ----------------------------------------------------------

@@ -91,6 +91,8 @@ def test_request_without_server_is_noreply(cfg):
     with Bus(cfg, "operator") as peer:
         with pytest.raises(NoReply):
             peer.request(contract.DISPATCHER_PLAN, GOOD_PLAN, timeout=0.3)
+        with pytest.raises(NoReply, match="nobody answered"):  # at once, not after the timeout
+            peer.request(contract.DISPATCHER_PLAN, GOOD_PLAN, timeout=30)
 
 
 def test_liveliness_token_follows_the_session(cfg):
