@@ -5,6 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 DATA ?= ../shared/data/safety_areas
 PYTEST_ARGS ?=
+# Test processes (pytest-xdist): the tests mostly wait on real processes, so two halve the suite's time on two cores.
+TEST_WORKERS ?= 2
 
 .PHONY: install venv docstore compose-check test run demo bench clean
 
@@ -28,7 +30,7 @@ compose-check: venv
 
 test: install
 	go="$$(bash deploy/go-toolchain.sh)" && cd deploy/docstore && "$$go" test -tags ferretdb_no_postgresql ./...
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 PLANS ?= 50
 # The main job: the paper's experiment on the simulated cell, then the stack keeps serving.
