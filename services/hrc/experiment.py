@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import logging
+import math
 import random
 import time
 from dataclasses import dataclass, field
@@ -129,6 +130,22 @@ def retrying(stop, what: str, fn, timeout: float = RETRY_FOR):
             stop.wait(0.5)
         else:
             time.sleep(0.5)
+
+
+LOG_LINES = 20  # progress lines a campaign writes to a log that is not a terminal
+
+
+def advance(progress: Progress, bar, **fields: Any) -> None:
+    """One more step on the bar. A console that is not a terminal (`make run > log`, systemd)
+    shows no live bar, so it gets a plain line every 1/LOG_LINES of the way instead."""
+    progress.update(bar, advance=1, **fields)
+    if progress.console.is_terminal:
+        return
+    task = next(t for t in progress.tasks if t.id == bar)
+    step = max(1, math.ceil((task.total or 1) / LOG_LINES))
+    if task.completed % step == 0 or task.completed == task.total:
+        progress.console.print(f"{task.description} {task.completed:g}/{task.total:g}, {task.elapsed or 0:.0f} s: "
+                               + ", ".join(str(v) for v in fields.values()))
 
 
 def submit_plan(dispatcher: DispatcherClient, plan: dict[str, Any], stop=None) -> None:
@@ -255,7 +272,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
                 curve.append({**point, "plans": k + 1})
                 if point["max_std_err"] is not None:
                     status += f", max std_err {point['max_std_err']:.4f}"
-            progress.update(bar, advance=1, stored=status)
+            advance(progress, bar, stored=status)
             if target_stderr is not None and curve and curve[-1]["unknown"] == 0 \
                     and curve[-1]["max_std_err"] <= target_stderr:
                 recipes, stopped = recipes[:k + 1], "target"
@@ -484,7 +501,7 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
                 recipes[mode].append(recipe)
                 run = retrying(stop, "asking the dispatcher for the makespan", lambda: dispatcher.status(recipe))
                 executed[mode].append(executed_makespan(run))
-                progress.update(bar, advance=1, last=f"{mode} {executed[mode][-1]:.1f} s")
+                advance(progress, bar, last=f"{mode} {executed[mode][-1]:.1f} s")
     return Comparison(plans, recipes, executed, time.monotonic() - t0, goal)
 
 

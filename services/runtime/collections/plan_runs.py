@@ -9,7 +9,6 @@ from typing import Any, Iterable
 from ..store import BARE, PLAN_RUNS as NAME, Store
 
 SCHEMA = "plan_run"
-STATUSES = ("running", "finished", "aborted", "cancelled")
 
 
 def insert_new(store: Store, doc: dict[str, Any], cell: str | None = None) -> Any:
