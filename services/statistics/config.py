@@ -9,7 +9,8 @@ class StatisticsConfig(RuntimeConfig):
     statistics_method: str = Field("paper", pattern="^(paper|bayes|rate|robust)$",
                                    description="method kept current as results arrive (a recompute request changes it)")
     statistics_outliers: bool = False
-    statistics_write_interval: float = Field(0.5, ge=0, description="s over which collection writes are coalesced")
+    statistics_write_interval: float = Field(0.5, ge=0, description="s at most over which a burst of results is "
+                                                                   "coalesced into one write")
     statistics_reconcile: float = Field(10.0, ge=0, description="s between checks of the cell's result counter "
                                                                "(results stored by the API or `hrc import`, which "
                                                                "are not announced, or announcements lost in a "

@@ -40,6 +40,7 @@ log = logging.getLogger("statistics")
 CHART_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 FIT_FIELDS = ("name", "agent", "outcome", "recipe", "t_start", "t_end")
 RESULT_FIELDS = ("_id", "idempotency_key", *FIT_FIELDS)
+QUIET = 0.1  # s without a new result that ends a burst (see _coalesce)
 
 
 class StatisticsService:
@@ -199,6 +200,21 @@ class StatisticsService:
             reply["cell_model"] = len(model)
         return reply
 
+    def _coalesce(self) -> None:
+        """Wait out a burst of results (a task manager's batch arrives within milliseconds): until
+        none came for QUIET s, at most `statistics_write_interval` s. A result after a quiet spell
+        is in the store's statistics a QUIET later, not a whole interval later."""
+        deadline = time.monotonic() + self.cfg.statistics_write_interval
+        while True:
+            with self._lock:
+                counted = len(self._seen)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or self._stop.wait(min(QUIET, remaining)):
+                return
+            with self._lock:
+                if len(self._seen) == counted:
+                    return
+
     def _write_loop(self) -> None:
         last_full = last_check = time.monotonic()
         behind: int | None = None  # stored results at the last check, when more than were counted
@@ -209,7 +225,7 @@ class StatisticsService:
             self._dirty.wait(min(periods) if periods else None)
             if self._stop.is_set():
                 return
-            self._stop.wait(self.cfg.statistics_write_interval)  # coalesce a burst of results
+            self._coalesce()
             now = time.monotonic()
             try:
                 if self.cfg.statistics_schedule and now - last_full >= self.cfg.statistics_schedule:
