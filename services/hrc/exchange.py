@@ -94,7 +94,10 @@ def export_cell(store: st.Store, out: Path, cell: str | None = None,
     out.mkdir(parents=True, exist_ok=True)
     counts = {}
     for coll in collections or list(COLLECTION_SCHEMAS):
-        docs = task_results.find_all(store, cell) if coll == task_results.NAME else store.find(coll, cell=cell, sort=[("_id", 1)])
+        if coll == task_results.NAME:
+            docs = task_results.find_all(store, cell)
+        else:
+            docs = store.find(coll, cell=cell, sort=[("_id", 1)])
         extjson.write_documents(out / f"{coll}.json", docs)
         counts[coll] = len(docs)
     return counts
