@@ -60,7 +60,7 @@ def main() -> None:
         total = lost = dup = foreign = 0
         with Store(base) as store:
             for c in cells:
-                docs = task_results.find_all(store, c)
+                docs = task_results.find_all(store, c, fields=("recipe", "idempotency_key"))
                 keys = [d["idempotency_key"] for d in docs]
                 n_expected = plans_per_cell * TASKS_PER_PLAN
                 dup += len(keys) - len(set(keys))

@@ -31,18 +31,17 @@ def seed_small_collections(store: Store) -> None:
     """What a learned cell has besides results: task properties, durations, synergies."""
     names = {ROBOT: ["pick_orange_box", "place_orange_box", "pick_blue_box", "place_blue_box_ur5_on_guide"],
              HUMAN: ["pick_white_box", "place_white_box", "pick_blue_box", "place_blue_box_human_right_arm"]}
+    durations, synergies = [], []
     for agent, tasks in names.items():
+        other = HUMAN if agent == ROBOT else ROBOT
         for name in tasks:
             task_properties.put(store, {"name": name, "type": name.split("_")[0], "agent": [agent], "goal": [],
                                         "description": f"{name} by {agent}"}, CELL)
-            store.upsert(task_durations.NAME, {"agent": agent, "name": name, "expected_duration": 5.0, "counter": 10},
-                         CELL)
-        other = HUMAN if agent == ROBOT else ROBOT
-        for i in tasks:
-            for j in names[other]:
-                store.upsert(task_synergies.NAME, {"agent": agent, "agent_skill": i, "concurrent_agent": other,
-                                                 "concurrent_skill": j, "synergy": 1.1, "std_err": 0.1, "counter": 5},
-                             CELL)
+            durations.append({"agent": agent, "name": name, "expected_duration": 5.0, "counter": 10})
+            synergies += [{"agent": agent, "agent_skill": name, "concurrent_agent": other, "concurrent_skill": j,
+                           "synergy": 1.1, "std_err": 0.1, "counter": 5} for j in names[other]]
+    task_durations.replace_all(store, durations, cell=CELL)  # as the statistics service writes them
+    task_synergies.replace_all(store, synergies, cell=CELL)
 
 
 def operations(store: Store, size: int) -> dict[str, Callable[[int], object]]:
@@ -59,13 +58,13 @@ def operations(store: Store, size: int) -> dict[str, Callable[[int], object]]:
 
     def result(i: int) -> dict:
         return {"name": "pick_orange_box", "type": "pick", "agent": ROBOT, "outcome": 1, "recipe": f"{tag}-new",
-                "task_id": f"t{i}", "attempt": 0, "idempotency_key": f"{tag}-new/t{i}/0", "t_start": 1.0 + i,
-                "t_end": 1.5 + i}
+                "task_id": f"t{i}", "attempt": 0, "idempotency_key": task_results.attempt_key(f"{tag}-new", f"t{i}", 0),
+                "t_start": 1.0 + i, "t_end": 1.5 + i}
 
     return {
         "task manager: store a result": lambda i: task_results.insert(store, [result(i)], CELL),
-        "task manager: result by key (re-sent request)": lambda i: task_results.get(store, f"preload-{i % stored_runs:06d}/t3/0",
-                                                                                    CELL),
+        "task manager: result by key (re-sent request)": lambda i: task_results.get(
+            store, task_results.attempt_key(f"preload-{i % stored_runs:06d}", "t3", 0), CELL),
         "task manager: task properties": lambda i: task_properties.by_name(store, CELL),
         "statistics: results counter (check)": lambda i: task_results.count(store, CELL),
         "dispatcher: accept a plan run": lambda i: (
@@ -75,7 +74,7 @@ def operations(store: Store, size: int) -> dict[str, Callable[[int], object]]:
         "dispatcher: write run state": lambda i: plan_runs.write(store, run_id, {**run_doc, "updated": time.time()}, CELL),
         "dispatcher: run status (ended run)": lambda i: plan_runs.get(store, f"preload-{i % stored_runs:06d}", CELL),
         "dispatcher: resume (running list, run, its results)": lambda i: [
-            task_results.get(store, f"{r}/t{k}/0", CELL)
+            task_results.get(store, task_results.attempt_key(r, f"t{k}", 0), CELL)
             for r in cell_state.running(store, CELL) if plan_runs.get(store, r, CELL)
             for k in range(24)],
         "HMI: next tasks of the operator": lambda i: pending_tasks(store, CELL, HUMAN, None, "t0"),

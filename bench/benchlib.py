@@ -67,7 +67,7 @@ def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: in
 
     runs = -(-n_results // tasks_per_run)
     for first in range(0, runs, batch // tasks_per_run or 1):
-        docs, runs = [], []
+        docs, run_docs = [], []
         for r in range(first, min(runs, first + (batch // tasks_per_run or 1))):
             recipe = f"preload-{r:06d}"
             t0 = 1.7e9 + r * 100.0
@@ -75,15 +75,15 @@ def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: in
             for k in range(min(tasks_per_run, n_results - r * tasks_per_run)):
                 tid = f"t{k}"
                 docs.append({"name": "pick_orange_box", "type": "pick", "agent": "ur5_on_guide", "outcome": 1,
-                             "recipe": recipe, "task_id": tid, "attempt": 0, "idempotency_key": f"{recipe}/{tid}/0",
+                             "recipe": recipe, "task_id": tid, "attempt": 0, "idempotency_key": task_results.attempt_key(recipe, tid, 0),
                              "t_start": t0 + k, "t_end": t0 + k + 0.9, "duration_real": 0.9})
                 tasks[tid] = {"status": "finished", "attempt": 0, "t_start": t0 + k, "t_end": t0 + k + 0.9}
-            runs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,
-                              "updated": t0 + tasks_per_run, "tasks": tasks, "reason": "",
-                              "plan": {"recipe": recipe, "tasks": [{"id": t, "name": "pick_orange_box",
-                                                                    "agent": "ur5_on_guide"} for t in tasks]}})
+            run_docs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,
+                             "updated": t0 + tasks_per_run, "tasks": tasks, "reason": "",
+                             "plan": {"recipe": recipe, "tasks": [{"id": t, "name": "pick_orange_box",
+                                                                   "agent": "ur5_on_guide"} for t in tasks]}})
         task_results.insert(store, docs, cell)
-        for run in runs:
+        for run in run_docs:
             try:
                 plan_runs.insert_new(store, run, cell)
             except st.Duplicate:

@@ -9,8 +9,9 @@ from typing import Any, Callable
 class SynergyCache:
     """A cell's documents (`load(cell)`: its task_synergies, or its cell model), read once and kept
     until the statistics service announces a change: the matrix is read far more often than it
-    changes, and a document-store query per request does not scale. After `ttl` (an announcement may be lost) the copy is refreshed in
-    the background while requests keep getting the previous one, so no request waits for it."""
+    changes, and a document-store query per request does not scale. After `ttl` (an announcement
+    may be lost) the copy is refreshed in the background while requests keep getting the
+    previous one, so no request waits for it."""
 
     def __init__(self, load: Callable[[str], list[dict[str, Any]]], ttl: float):
         self.load, self.ttl = load, ttl

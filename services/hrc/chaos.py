@@ -52,6 +52,7 @@ from services.runtime.config import RuntimeConfig
 from services.runtime.lifecycle import check
 
 from .stack import alive_names
+from .supervisor import state_path
 
 FAULT_KINDS = ("kill", "kill_several", "store_pause", "router_restart", "clock_jump", "delay")
 INFRA = ("router", "docstore")
@@ -440,7 +441,7 @@ def run_chaos(plans: int, seed: int, stack: str, mean_interval: float, out: Path
         observer = Observer(cfg)
         if not _alive(cfg, 180, stop):
             raise RuntimeError(f"the stack is not alive after 180 s; see {data / 'logs'}")
-        injector = Injector(run, data / "stack.json", data / "clock", seed, mean_interval, kinds)
+        injector = Injector(run, state_path(data), data / "clock", seed, mean_interval, kinds)
         injector.start()
         t_campaign = time.monotonic()
         log = out / "experiment.log"

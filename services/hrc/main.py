@@ -95,7 +95,7 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
     from services.runtime.lifecycle import Stopped
 
     from . import stack
-    from .supervisor import Supervisor
+    from .supervisor import Supervisor, state_path
 
     if docstore and not stack.DOCSTORE_BIN.exists():
         fail(f"{stack.DOCSTORE_BIN} is missing: build it with `make docstore` (or pass --no-docstore)")
@@ -108,7 +108,7 @@ def _stack(cfg: RuntimeConfig, names: tuple[str, ...], router: bool, docstore: b
         c.env.update(extra_env)
         c.env.update((component_env or {}).get(c.name, {}))
     data = Path(cfg.data_dir)
-    sup = Supervisor(comps, data / "logs", data / "stack.json")
+    sup = Supervisor(comps, data / "logs", state_path(data))
     # before the start, which a signal may interrupt
     err.print(f"stack starting: {', '.join(c.name for c in comps if not c.infra)} (logs in {data / 'logs'}, "
               f"bus credentials in {cfg.credentials_path})")
@@ -246,9 +246,9 @@ def _stack_running(cfg: RuntimeConfig) -> bool:
     from services.runtime.bus import Bus
 
     from . import stack
-    from .supervisor import live_supervisor
+    from .supervisor import live_supervisor, state_path
 
-    if live_supervisor(Path(cfg.data_dir) / "stack.json") is not None:
+    if live_supervisor(state_path(cfg.data_dir)) is not None:
         return True
     try:
         with Bus(cfg, OPERATOR) as bus:

@@ -49,6 +49,11 @@ def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
         return False
 
 
+def state_path(data_dir: Path | str) -> Path:
+    """Where a stack's supervisor says which pid runs which component (`hrc status`, `hrc chaos`)."""
+    return Path(data_dir) / "stack.json"
+
+
 def live_supervisor(state_file: Path) -> int | None:
     """The pid of the live supervisor, other than this process, whose state file this is; None
     when there is none (no file, or the one who wrote it is gone)."""

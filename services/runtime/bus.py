@@ -227,10 +227,8 @@ class Bus:
                     raise NoReply(f"{key} did not answer within {timeout:g} s") from None
                 raise RemoteError("error", raw.decode(errors="replace")) from None
             raise RemoteError(err.get("code", "error"), err.get("reason", ""))
-        waited = time.monotonic() - t0
-        if waited < timeout * 0.9:  # ended early: nobody serves the key, or its server went away meanwhile
-            raise NoReply(f"no reply from {key}: nobody answered (after {waited:.1f} s)")
-        raise NoReply(f"no reply from {key} within {timeout:g} s")
+        # Also when the query ended early: nobody serves the key, or its server went away meanwhile.
+        raise NoReply(f"no reply from {key}: nobody answered ({time.monotonic() - t0:.1f} s of a {timeout:g} s wait)")
 
     # -- liveliness ----------------------------------------------------------
     def declare_alive(self) -> None:

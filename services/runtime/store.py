@@ -56,6 +56,11 @@ Duplicate = errors.DuplicateKeyError
 # lose it. The embedded docstore commits every write to disk anyway and accepts the option.
 JOURNALED = WriteConcern(j=True)
 BARE = {"_id": 0, "cell": 0}  # a projection: the document without the store's own fields
+
+
+def without_id(doc: dict[str, Any]) -> dict[str, Any]:
+    """The document without its `_id` (an imported one's is not ours: the store makes its own)."""
+    return {k: v for k, v in doc.items() if k != "_id"}
 ID_SCHEME = 2  # version of the _id scheme; stores written before it are migrated once
 
 
@@ -134,9 +139,10 @@ class Store:
                     continue
                 if coll == TASK_RESULTS:  # stored before there was a counter: counted now, by who moved it
                     moved_results[d["cell"]] = moved_results.get(d["cell"], 0) + 1
+        from .collections import cell_state  # its module imports this one
+
         for cell, n in moved_results.items():
-            self.db[CELL_STATE].update_one({"_id": cell}, {"$inc": {"task_results": n}, "$setOnInsert": {"cell": cell}},
-                                           upsert=True)
+            cell_state.count_results(self, n, cell)
         self.db[META].replace_one({"_id": "id_scheme"}, {"version": ID_SCHEME}, upsert=True)
 
     # -- keyed documents: upsert by natural key --------------------------------

@@ -91,8 +91,10 @@ def test_request_without_server_is_noreply(cfg):
     with Bus(cfg, "operator") as peer:
         with pytest.raises(NoReply):
             peer.request(contract.DISPATCHER_PLAN, GOOD_PLAN, timeout=0.3)
+        t0 = time.monotonic()
         with pytest.raises(NoReply, match="nobody answered"):  # at once, not after the timeout
             peer.request(contract.DISPATCHER_PLAN, GOOD_PLAN, timeout=30)
+        assert time.monotonic() - t0 < 15
 
 
 def test_liveliness_token_follows_the_session(cfg):

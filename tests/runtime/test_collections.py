@@ -21,8 +21,8 @@ STORE_METHODS = {"find", "get", "upsert", "scan", "count", "delete", "insert_new
 def _names_a_collection(node: ast.AST) -> bool:
     if isinstance(node, ast.Constant):
         return node.value in COLLECTIONS
-    if isinstance(node, ast.Attribute):
-        return node.attr in CONSTANTS
+    if isinstance(node, ast.Attribute):  # st.TASK_RESULTS, or a collection module's NAME
+        return node.attr in CONSTANTS or node.attr == "NAME"
     return isinstance(node, ast.Name) and node.id in CONSTANTS
 
 
@@ -61,6 +61,7 @@ def test_every_collection_has_its_module_and_schema():
     ("x = self.store.find(st.TASK_RESULTS)", True), ("store['plan_runs'].find_one({})", True),
     ("store.upsert(TASK_PROPERTIES, doc)", True), ("store.db[st.CELL_STATE].find_one({})", True),
     ("store.get('task_results', key)", True), ("task_results.get(store, key)", False),
+    ("store.upsert(task_durations.NAME, doc, cell)", True),
     ("curve[k]['plans']", False), ("body.document('task_properties')", False), ("data.get('cell_model')", False)])
 def test_the_check_tells_a_direct_query(probe, direct):
     assert any(_direct_query(n) for n in ast.walk(ast.parse(probe))) is direct

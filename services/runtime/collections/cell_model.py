@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..store import BARE, CELL_MODEL as NAME, Store
+from ..store import BARE, NATURAL_KEYS, CELL_MODEL as NAME, Store, without_id
 
 SCHEMA = "cell_model"
-KEY = ("agent", "name")
+KEY = NATURAL_KEYS[NAME]
 
 
 def find(store: Store, cell: str | None = None, bare: bool = False) -> list[dict[str, Any]]:
@@ -20,9 +20,8 @@ def replace_all(store: Store, docs: list[dict[str, Any]], previous=None, cell: s
     return store.replace_all(NAME, docs, cell, previous)
 
 
-def from_authors(doc: dict[str, Any]) -> dict[str, Any]:
-    """An imported document: its `_id` is ours to make."""
-    return {k: v for k, v in doc.items() if k != "_id"}
+# An imported document: its `_id` is ours to make.
+from_authors = without_id
 
 
 def get(store: Store, agent: str, name: str, cell: str | None = None) -> dict[str, Any] | None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..store import BARE, TASK_DURATIONS as NAME, Store
+from ..store import BARE, NATURAL_KEYS, TASK_DURATIONS as NAME, Store, without_id
 
 SCHEMA = "task_duration"
-KEY = ("agent", "name")
+KEY = NATURAL_KEYS[NAME]
 
 
 def find(store: Store, cell: str | None = None, agent: str | None = None, name: str | None = None,
@@ -22,6 +22,5 @@ def replace_all(store: Store, docs: list[dict[str, Any]], previous=None, cell: s
     return store.replace_all(NAME, docs, cell, previous)
 
 
-def from_authors(doc: dict[str, Any]) -> dict[str, Any]:
-    """An imported document: the authors' compound `_id` carries nothing its fields do not."""
-    return {k: v for k, v in doc.items() if k != "_id"}
+# An imported document: the authors' compound `_id` carries nothing its fields do not.
+from_authors = without_id

@@ -74,7 +74,7 @@ def insert(store: Store, docs: Iterable[dict[str, Any]], cell: str | None = None
 
 def get(store: Store, key: str, cell: str | None = None, fields: Iterable[str] | None = None) -> dict[str, Any] | None:
     """The result with this idempotency key (by `_id`), or None."""
-    return store.get(NAME, key, cell=cell, projection={f: 1 for f in fields} if fields else None)
+    return store.get(NAME, key, cell=cell, projection=_only(fields))
 
 
 def count(store: Store, cell: str | None = None, **filt: Any) -> int:
@@ -91,11 +91,16 @@ def page(store: Store, cell: str | None = None, *, after: str | None = None, off
     return store.find(NAME, filt, cell, sort=[("t_start", 1), ("_id", 1)], skip=offset, limit=limit)
 
 
-def find_all(store: Store, cell: str | None = None) -> list[dict[str, Any]]:
-    """Every result of the cell, in time order: a scan (exports, audits), never a hot path."""
-    return store.find(NAME, cell=cell, sort=[("t_start", 1), ("_id", 1)])
+def find_all(store: Store, cell: str | None = None, fields: Iterable[str] | None = None) -> list[dict[str, Any]]:
+    """Every result of the cell (only `fields`, if given), in time order: a scan (exports, audits),
+    never a hot path."""
+    return store.find(NAME, cell=cell, sort=[("t_start", 1), ("_id", 1)], projection=_only(fields))
 
 
 def scan(store: Store, fields: Iterable[str] | None = None, cell: str | None = None) -> Iterator[dict[str, Any]]:
     """Every result of the cell, streamed (a full refit)."""
-    return store.scan(NAME, cell=cell, projection={f: 1 for f in fields} if fields else None)
+    return store.scan(NAME, cell=cell, projection=_only(fields))
+
+
+def _only(fields: Iterable[str] | None) -> dict[str, int] | None:
+    return {f: 1 for f in fields} if fields else None

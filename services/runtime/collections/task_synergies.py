@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..store import BARE, TASK_SYNERGIES as NAME, Store
+from ..store import BARE, NATURAL_KEYS, TASK_SYNERGIES as NAME, Store, without_id
 
 SCHEMA = "task_synergy"
-KEY = ("agent", "agent_skill", "concurrent_agent", "concurrent_skill")
+KEY = NATURAL_KEYS[NAME]
 
 
 def find(store: Store, cell: str | None = None, bare: bool = False) -> list[dict[str, Any]]:
@@ -27,7 +27,7 @@ def replace_all(store: Store, docs: list[dict[str, Any]], previous=None, cell: s
 def from_authors(doc: dict[str, Any]) -> dict[str, Any]:
     """An imported document in our spelling: the authors called the synergy `dynamic_risk`, and
     their compound `_id` carries nothing its fields do not."""
-    doc = {k: v for k, v in doc.items() if k != "_id"}
+    doc = without_id(doc)
     if "dynamic_risk" in doc:
         doc.setdefault("synergy", doc.pop("dynamic_risk"))
     return doc
