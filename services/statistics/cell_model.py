@@ -52,7 +52,8 @@ central difference of the stacked gradient moves the k-th parameter of every tas
 posterior is over (log W, log s of every phase pair); `synergy` is a pair's geometric mean over its
 four phase pairs, `std_err` its posterior std, `phases` the four, `nominal` the median of W,
 `nominal_sd` its std. No sampling; a warm start from the last fit (`warm`: its MAP and inverse
-Hessians) makes a refit after a few new results take a few iterations.
+Hessians) makes a refit after a few new results take a few iterations. A cold fit of many rows finds
+its MAP on a random subsample first and refines it on all rows (`_coarse_to_fine`).
 """
 from __future__ import annotations
 
@@ -83,6 +84,8 @@ PHASES = 4                                  # per column: (this task, the other)
 SPLIT = (0.25, 0.5)                         # a task's split: half (0.5) its durations' first quartile (0.25)
 PHASE_SCALE = 0.05                          # Cauchy scale of a phase pair's log s around its column's level
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
+COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
+COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
 
 TaskKey = tuple[str, str]
 
@@ -461,6 +464,21 @@ def task_splits(table: ResultTable) -> np.ndarray:
     return out
 
 
+def _coarse_to_fine(stack: _Stack, designs: list[_Design], medians: np.ndarray,
+                    starts: list[np.ndarray | None], seed: int) -> np.ndarray:
+    """The MAP of a large fit: found on a random COARSE_ROWS of the rows first (both starts, hundreds of
+    cheap evaluations), then refined on all of them from there. The subsample's curvature, scaled by
+    its share of the rows (the log likelihood is a sum over rows), is the refinement's first inverse
+    Hessian, so the full data take a few BFGS iterations; the posterior is the full data's."""
+    rng = np.random.default_rng(seed)
+    share = COARSE_ROWS / stack.n
+    sub = [d.subset(rng.random(d.n) < share) if d.n * share >= COARSE_MIN_TASK_ROWS else d for d in designs]
+    coarse = _Stack(sub, medians)
+    xc = coarse.map(coarse.start(sub, starts))
+    scale = [s.n / d.n for s, d in zip(sub, designs)]
+    return stack.refine(xc, [h * f for h, f in zip(coarse.laplace(xc, floor=1e-3), scale)])
+
+
 def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: int,
                warm: dict[TaskKey, TaskFit]) -> dict[int, TaskFit]:
     split = task_splits(table)
@@ -485,6 +503,8 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     x0 = stack.start(designs, starts)
     if not outliers and all(st is not None for st in starts):
         x = stack.refine(x0, [warm[table.task_key(t)].local_cov for t in codes])
+    elif stack.n > COARSE_ROWS:
+        x = _coarse_to_fine(stack, designs, medians, starts, seed)
     else:
         x = stack.map(x0)
     if outliers:

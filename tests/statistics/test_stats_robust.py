@@ -119,6 +119,26 @@ def test_warm_refit_after_new_results_equals_a_cold_fit():
         np.testing.assert_allclose(refit[code].cov, cold[code].cov, rtol=0.05, atol=1e-6)
 
 
+def test_a_large_cold_fit_from_a_subsample_start_equals_the_direct_fit(monkeypatch):
+    # A cold fit of more than COARSE_ROWS rows finds its MAP on a subsample and refines it on all rows:
+    # it must land where the direct fit lands.
+    import services.statistics.cell_model as cm
+
+    cell = held_out_cell(4, outliers=0.02)
+    table = simulate(cell, 150, plan_length=8, seed=5).table()
+    pairs = table_pairs(table)
+    direct = fit_tasks(table, pairs)
+    monkeypatch.setattr(cm, "COARSE_ROWS", 600)
+    monkeypatch.setattr(cm, "COARSE_MIN_TASK_ROWS", 50)
+    assert table.success.sum() > 2 * cm.COARSE_ROWS
+    coarse = fit_tasks(table, pairs)
+    assert coarse.keys() == direct.keys()
+    for code in direct:
+        assert coarse[code].log_w == pytest.approx(direct[code].log_w, abs=1e-4)
+        np.testing.assert_allclose(coarse[code].log_s, direct[code].log_s, atol=1e-3)
+        np.testing.assert_allclose(coarse[code].synergy_log_var(), direct[code].synergy_log_var(), rtol=0.02)
+
+
 def test_robust_on_the_authors_data(results):
     res = fit(results, "robust")
     assert len(res.task_synergies) == 32 and all(d["synergy"] > 0 for d in res.task_synergies)
