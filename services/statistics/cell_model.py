@@ -62,7 +62,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize, sparse
+from scipy import sparse
 from threadpoolctl import threadpool_limits
 
 from .rate import _Design, _designs
