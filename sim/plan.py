@@ -34,18 +34,26 @@ def run_plan(
     plan: dict[str, list[str] | tuple[str, ...]],
     stop: Callable[[Cell], bool] | None = None,
     poll: float = 0.1,
+    waits: dict[tuple[str, int], list[tuple[str, int]]] | None = None,
 ) -> list[TaskEvent]:
     """Run `plan` ({agent: [task, ...]}) from the cell's current state; returns the task events in
     order of their end. With `stop`, the world advances in slices of `poll` simulated seconds and
-    the run returns early (tasks left running) as soon as `stop(cell)` is true."""
+    the run returns early (tasks left running) as soon as `stop(cell)` is true. `waits` adds the
+    dispatcher's precedence across agents: (agent, position) starts only once every (agent,
+    position) listed for it has ended; until then its agent is idle."""
     for agent in plan:
         cell.tasks_of(agent)  # validates the agent name
     queues = {agent: list(tasks) for agent, tasks in plan.items()}
+    started = {agent: 0 for agent in plan}
+    ended: set[tuple[str, int]] = set()
+    running: dict[str, int] = {}
     events: list[TaskEvent] = []
 
     def next_for(agent: str) -> None:
-        if queues.get(agent):
-            cell.start_task(agent, queues[agent].pop(0))
+        k = started.get(agent, 0)
+        if k < len(queues.get(agent, ())) and all(w in ended for w in (waits or {}).get((agent, k), ())):
+            cell.start_task(agent, queues[agent][k])
+            started[agent], running[agent] = k + 1, k
         else:
             cell.set_idle(agent)
 
@@ -58,7 +66,11 @@ def run_plan(
             new = cell.advance_until_event(max_sim_time=poll)
         for ev in new:
             events.append(ev)
-            next_for(ev.agent)
+            ended.add((ev.agent, running.pop(ev.agent)))
+        if new:
+            for agent in cell.agents:
+                if agent not in running:
+                    next_for(agent)
         if stop is not None and stop(cell):
             break
     return events

@@ -43,3 +43,18 @@ def test_robot_and_human_stay_above_the_table(cell):
     run_plan(cell, mosaic24_plan(cell), stop=check, poll=0.05)
     assert worst["robot"] > -0.002, worst
     assert worst["human"] > -0.002, worst
+
+
+def test_a_task_waits_for_its_precedence_on_the_other_agent(cell):
+    # The dispatcher's rule: the human's second pick starts only once the robot's first place has ended,
+    # the human idle until then (its first pair is far shorter than the robot's).
+    robot, human = cell.robot_name, cell.human_name
+    plan = {robot: ["pick_orange_box", "place_orange_box", "pick_orange_box", "place_orange_box"],
+            human: ["pick_white_box", "place_white_box", "pick_white_box", "place_white_box"]}
+    # the robot's first place ends after the human's first pair, so the wait is real
+    events = run_plan(cell, plan, waits={(human, 2): [(robot, 1)]})
+    assert len(events) == 8 and all(e.outcome == 1 for e in events)
+    robot_place = [e for e in events if e.agent == robot][1]
+    human_tasks = [e for e in events if e.agent == human]
+    assert human_tasks[2].t_start >= robot_place.t_end - 1e-9
+    assert human_tasks[2].t_start - human_tasks[1].t_end > 0.5  # the human did wait
