@@ -93,9 +93,11 @@ def main() -> int:
         x = np.array(executed[m])
         pred = plans[m].planner.get("prediction")
         mean = pred["mean"] if pred else plans[m].planner["predicted_makespan"]
-        lo, hi = pred["interval"] if pred else (float("nan"), float("nan"))
-        cover = f"{100 * np.mean((x >= lo) & (x <= hi)):.0f} %" if pred else "-"
-        print(f"{m:<9} {mean:9.2f} [{lo:7.2f}, {hi:7.2f}] {x.mean():8.2f} ± {x.std(ddof=1):4.2f} "
+        interval, cover = "-", "-"   # the paper's values give a point prediction only
+        if pred:
+            lo, hi = pred["interval"]
+            interval, cover = f"[{lo:7.2f}, {hi:7.2f}]", f"{100 * np.mean((x >= lo) & (x <= hi)):.0f} %"
+        print(f"{m:<9} {mean:9.2f} {interval:>18} {x.mean():8.2f} ± {x.std(ddof=1):4.2f} "
               f"{100 * (mean / x.mean() - 1):+6.1f} % {cover:>8}")
     print(f"synergy / baseline executed {np.mean(executed['synergy']) / np.mean(executed['baseline']):.3f}")
     return 0
