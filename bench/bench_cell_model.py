@@ -74,7 +74,7 @@ def online(stored: int, trials: int) -> None:
                 assert inserted
                 results_bus.publish(contract.RESULTS_STORED, {"result": {**doc, "cell": cfg.cell}})
                 while True:
-                    one = cell_model.get(store, doc["agent"], doc["name"])
+                    one = cell_model.get(store, doc["agent"], doc["name"], fields=("results",))
                     if one and one.get("results") == want:
                         break
                     if time.perf_counter() - t0 > 30:

@@ -78,7 +78,8 @@ def main() -> None:
             total = time.perf_counter() - t_all
             gaps = np.array(gaps)
             recipes = [f"bench-{p}" for p in range(args.plans)]
-            docs = [d for d in (task_results.get(store, task_results.attempt_key(r, f"t{i}", 0), fields=("recipe", "task_id", "t_start", "t_end"))
+            fields = ("recipe", "task_id", "t_start", "t_end")
+            docs = [d for d in (task_results.get(store, task_results.attempt_key(r, f"t{i}", 0), fields=fields)
                                 for r in recipes for i in range(args.plan_size)) if d is not None]
             stored = len({(d["recipe"], d["task_id"]) for d in docs})
             assert n_tasks == stored == len(docs) == args.plans * args.plan_size, (n_tasks, stored, len(docs))

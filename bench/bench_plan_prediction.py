@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from benchlib import REPO
 
+from services.hrc.experiment import COMPARE_PREFIX
 from services.planner.goal import goal_from_dict, read_goal_file, task_properties_from_documents
 from services.planner.model import CellModel
 from services.planner.solver import solve_goal
@@ -39,16 +40,15 @@ def learning_results(args) -> list[dict]:
     if args.results is None:
         return run_experiment(args.plans, args.seed)
     docs = json.loads(args.results.read_text())
-    return [d for d in docs if not str(d.get("recipe", "")).startswith("cmp-")]
+    return [d for d in docs if not str(d.get("recipe", "")).startswith(COMPARE_PREFIX)]
 
 
 def cell_plan(plan) -> tuple[dict[str, list[str]], dict[tuple[str, int], list[tuple[str, int]]]]:
     """The planner's plan as sim.plan.run_plan takes it: per agent its task names in order, and the
     precedences across agents by (agent, position)."""
-    where, orders = {}, {}
-    for t in plan.tasks:  # sorted by planned start: each agent's order
-        where[t.id] = (t.agent, len(orders.setdefault(t.agent, [])))
-        orders[t.agent].append(t.name)
+    sequences = plan.sequences()
+    where = {t.id: (agent, k) for agent, tasks in sequences.items() for k, t in enumerate(tasks)}
+    orders = {agent: [t.name for t in tasks] for agent, tasks in sequences.items()}
     waits = {where[t.id]: [where[p] for p in t.precedence if where[p][0] != t.agent] for t in plan.tasks}
     return orders, {k: v for k, v in waits.items() if v}
 

@@ -75,7 +75,8 @@ def preload(store, n_results: int, cell: str, tasks_per_run: int = 24, batch: in
             for k in range(min(tasks_per_run, n_results - r * tasks_per_run)):
                 tid = f"t{k}"
                 docs.append({"name": "pick_orange_box", "type": "pick", "agent": "ur5_on_guide", "outcome": 1,
-                             "recipe": recipe, "task_id": tid, "attempt": 0, "idempotency_key": task_results.attempt_key(recipe, tid, 0),
+                             "recipe": recipe, "task_id": tid, "attempt": 0,
+                             "idempotency_key": task_results.attempt_key(recipe, tid, 0),
                              "t_start": t0 + k, "t_end": t0 + k + 0.9, "duration_real": 0.9})
                 tasks[tid] = {"status": "finished", "attempt": 0, "t_start": t0 + k, "t_end": t0 + k + 0.9}
             run_docs.append({"recipe": recipe, "status": "finished", "t_start": t0, "t_end": t0 + tasks_per_run,

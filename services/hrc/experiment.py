@@ -389,6 +389,7 @@ def fmt_value(x: float | None) -> str:
 # -- `hrc experiment compare`: baseline against synergy plans, executed -------------------------------
 
 COMPARE_MODES = ("baseline", "synergy")
+COMPARE_PREFIX = "cmp-"  # recipes of the comparison's runs: cmp-<stamp>-<mode>-<k>
 MOSAIC_GOAL = Path(__file__).resolve().parents[1] / "planner" / "goals" / "mosaic24.yaml"
 
 
@@ -494,7 +495,7 @@ def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, tim
         bar = progress.add_task("runs", total=runs * len(COMPARE_MODES), last="")
         for k in range(runs):
             for mode in COMPARE_MODES:  # alternately, so slow drifts of the cell hit both alike
-                recipe = f"cmp-{stamp}-{mode}-{k:03d}"
+                recipe = f"{COMPARE_PREFIX}{stamp}-{mode}-{k:03d}"
                 status, reason = run_plan(dispatcher, {**plans[mode], "recipe": recipe}, plan_timeout, stop)
                 if status != "finished":
                     raise RunFailed(f"plan {recipe} {status}: {reason}")

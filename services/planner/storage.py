@@ -8,6 +8,7 @@ from .errors import PlanningError
 from .goal import TaskProperties, task_properties_from_documents
 from .model import CellModel
 
+
 def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskProperties]:
     docs = task_properties.find(store, cell, bare=True)
     if not docs:

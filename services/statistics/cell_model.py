@@ -500,13 +500,12 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         starts.append(prev.x if prev is not None and prev.columns == cols else None)
     medians = np.array(medians)
     stack = _Stack(designs, medians)
-    x0 = stack.start(designs, starts)
     if not outliers and all(st is not None for st in starts):
-        x = stack.refine(x0, [warm[table.task_key(t)].local_cov for t in codes])
-    elif stack.n > COARSE_ROWS:
+        x = stack.refine(stack.start(designs, starts), [warm[table.task_key(t)].local_cov for t in codes])
+    elif stack.n > COARSE_ROWS:  # its start is the subsample's
         x = _coarse_to_fine(stack, designs, medians, starts, seed)
     else:
-        x = stack.map(x0)
+        x = stack.map(stack.start(designs, starts))
     if outliers:
         work = stack.work_and_loss(x[:stack.P])[0]
         for t, d in enumerate(designs):

@@ -2,7 +2,7 @@
 nominal duration and its spread, and the synergies with every concurrent task, per phase."""
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Iterable
 
 from ..store import BARE, NATURAL_KEYS, CELL_MODEL as NAME, Store, without_id
 
@@ -24,6 +24,7 @@ def replace_all(store: Store, docs: list[dict[str, Any]], previous=None, cell: s
 from_authors = without_id
 
 
-def get(store: Store, agent: str, name: str, cell: str | None = None) -> dict[str, Any] | None:
-    """The model of one (agent, task), by `_id`."""
-    return store.get(NAME, agent, name, cell=cell)
+def get(store: Store, agent: str, name: str, cell: str | None = None,
+        fields: Iterable[str] | None = None) -> dict[str, Any] | None:
+    """The model of one (agent, task) (only `fields`, if given), by `_id`."""
+    return store.get(NAME, agent, name, cell=cell, projection={f: 1 for f in fields} if fields else None)
