@@ -1,7 +1,9 @@
 """Designed experiments against random plans: how many executions the cell model needs.
 
 generator: the rate-process generator (services.statistics.synthetic) with planted slowdowns
-0.8-2.5, 2 agents x 4 tasks, 8 tasks per agent and plan; per seed 50 random plans against designed
+0.8-2.5, 2 agents x 4 tasks, 8 tasks per agent and plan, on the dirty data of the cell-model issue's
+generator (2 % of executions 3-5x longer, 2 % failures, 25 % idle gaps; `--data plain`: the
+generator's defaults, 5 % failures, 40 % gaps, no gross outliers); per seed 50 random plans against designed
 plans (services.planner.design, A-optimal), the cell model refitted after every plan. Prints, per
 seed, the mean absolute error of the coefficients against the planted ones after 50 random plans and
 how many designed plans reach it (target: <= 25, half the executions).
@@ -21,7 +23,7 @@ explore: mosaic-24 planned with the cell model of the authors' results, then the
 Plan choice times: wall and CPU seconds (the wall time is the machine's load as much as ours).
 
 Run (PYTHONPATH=. .venv/bin/python bench/bench_design.py …):
-  generator [--seeds 5] [--first-seed 0] [--json gen.json] [--chart docs/convergence_generator.png]
+  generator [--seeds 5] [--first-seed 0] [--data dirty|plain] [--json gen.json] [--chart docs/convergence_generator.png]
   generator --inputs gen*.json [--chart …]                                   (seeds run in parallel, summed up)
   sim-reference --reference 400 --results ref.jsonl
   sim [--plans 50] --first-seed S --seeds N --json simS.json --results simS.jsonl     (one per seed range)
@@ -44,6 +46,8 @@ from services.statistics import fit, random_cell, simulate
 from services.statistics.convergence import coefficients, curve_point, first_reaching as reaching
 
 PLAN_LENGTH = 8
+DATA = {"dirty": dict(fail_prob=0.02, gap_prob=0.25, outlier_prob=0.02, outlier_factor=(3.0, 5.0)),
+        "plain": {}}   # generator options; dirty: as tests/statistics/test_stats_robust.py's held-out cell
 
 
 def summary(model_docs, truth: dict, executions: int) -> dict:
@@ -58,9 +62,9 @@ def first_reaching(curve: list[dict], key: str, target: float) -> int | None:
 
 # -- generator ---------------------------------------------------------------------------------------
 
-def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
+def generator_seed(seed: int, plans: int, budget: int, criterion: str, data: str = "dirty") -> dict:
     """One seed: the random plans' curve (every 5 plans) and the designed plans' (every plan)."""
-    cell = random_cell(seed, n_agents=2, n_tasks=4)
+    cell = random_cell(seed, n_agents=2, n_tasks=4, **DATA[data])
     tasks = {a: cell.tasks(a) for a in cell.agents}
     truth = dict(cell.slowdown)
     rnd = simulate(cell, plans, PLAN_LENGTH, seed=seed + 100)
@@ -90,7 +94,7 @@ def generator_seed(seed: int, plans: int, budget: int, criterion: str) -> dict:
         model = CellModel.from_cell_model(fitted)
         designed_curve.append({**summary(fitted, truth, len(docs)), "plans": k + 1})
     needed = next((p["plans"] for p in designed_curve if p["mae"] <= target), None)
-    return {"seed": seed, "random": random_curve, "designed": designed_curve, "target_mae": target,
+    return {"seed": seed, "data": data, "random": random_curve, "designed": designed_curve, "target_mae": target,
             "designed_plans_to_target": needed, "random_executions": random_curve[-1]["executions"],
             "designed_executions": designed_curve[needed - 1]["executions"] if needed else None,
             "choose_seconds_max": max(choose_times), "choose_seconds_median": float(np.median(choose_times)),
@@ -101,7 +105,7 @@ def run_generator(args) -> dict:
     def say(r: dict, seconds: float | None = None) -> None:
         cpu = (f", {r['choose_cpu_seconds_max']:.2f} s CPU (median {r['choose_cpu_seconds_median']:.2f} s CPU)"
                if "choose_cpu_seconds_max" in r else "")
-        print(f"seed {r['seed']}: MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} "
+        print(f"seed {r['seed']} ({r.get('data', 'plain')} data): MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} "
               f"executions); designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} "
               f"executions; MAE after {r['designed'][-1]['plans']} designed plans {r['designed'][-1]['mae']:.4f}); plan "
               f"choice max {r['choose_seconds_max']:.2f} s wall{cpu}" + (f"; {seconds:.0f} s" if seconds else ""), flush=True)
@@ -111,7 +115,7 @@ def run_generator(args) -> dict:
         say(r)
     for seed in range(args.first_seed, args.first_seed + args.seeds) if not out else ():
         t0 = time.perf_counter()
-        r = generator_seed(seed, args.plans, args.budget, args.criterion)
+        r = generator_seed(seed, args.plans, args.budget, args.criterion, args.data)
         out.append(r)
         say(r, time.perf_counter() - t0)
     needed = [r["designed_plans_to_target"] or np.inf for r in out]
@@ -316,6 +320,8 @@ def main() -> int:
     ap.add_argument("--pool", nargs="*", default=[], help="sim-report: results of sim runs whose random plans join "
                     "the reference of the other seeds")
     ap.add_argument("--criterion", choices=design.CRITERIA, default="A")
+    ap.add_argument("--data", choices=tuple(DATA), default="dirty", help="generator: the cell-model issue's dirty data "
+                    "(default) or the generator's plain defaults")
     ap.add_argument("--json", type=Path, default=None, help="write the curves here")
     args = ap.parse_args()
     if args.budget is None:
