@@ -61,11 +61,25 @@ def _number(value: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _residuals(values: Any, agent: str, name: str) -> np.ndarray | None:
+    """A cell model document's outlier_residuals (sorted quantiles, s), None when there are none."""
+    if not values:
+        return None
+    try:
+        q = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_residuals must be numbers") from None
+    if q.ndim != 1 or not np.isfinite(q).all() or (np.diff(q) < 0).any():
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_residuals must be increasing quantiles")
+    return q
+
+
 @dataclass
 class TaskPosterior:
     """One task's posterior from the cell model: (log W, log s_1..p) ~ N(mean, cov) jointly; one
-    execution's work is W + N(0, spread²) and the time the others cost it varies by loss_cv (both
-    outlier_scale times wider with probability outlier_share)."""
+    execution's work is W + N(0, spread²) and the time the others cost it varies by loss_cv; with
+    probability outlier_share it is a gross one instead, W + a residual from outlier_residuals (the
+    quantiles of the fit's gross executions' residuals, s)."""
 
     columns: list[tuple[str, str]]   # (concurrent agent, concurrent task) of each s, in order
     mean: np.ndarray                 # log W, then per column its s (or its four phase pairs' s), in log
@@ -74,6 +88,7 @@ class TaskPosterior:
     loss_cv: float = 0.0
     outlier_share: float = 0.0
     outlier_scale: float = 1.0
+    outlier_residuals: np.ndarray | None = None
 
 
 @dataclass
@@ -190,7 +205,8 @@ class CellModel:
                     columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
                     outlier_share=float(doc.get("outlier_share") or 0.0),
-                    outlier_scale=float(doc.get("outlier_scale") or 1.0))
+                    outlier_scale=float(doc.get("outlier_scale") or 1.0),
+                    outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name))
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

@@ -33,6 +33,11 @@ that has nothing to do with the pair: 3-5x the usual time) and c_i how much wide
 outlier is explained by the wide part at the price of log ε instead of pulling W_i and s. (The
 variance grows with T_e, not with the loss L_e: as a function of s it would let s buy variance for a
 task that is never seen alone; with the loss held at a first fit's, refits did not settle.)
+The wide part keeps the fit robust, but its executions are part of what the cell does: the rows more
+likely in it leave the quantiles of their residuals W_e - W_i (`outlier_residuals`), which the
+planner's prediction draws a gross execution from (the wide Gaussian is symmetric, its mean 0: it
+says how unusual, not how much longer). In the simulated cell the fit puts 6-26 % of the robot's
+executions there, among them protective stops that the two phases cannot place.
 
 Likelihood of the observed end times (as in rate.py): the map from works to end times is
 triangular in time with dW_e/dt_end = ρ at e's end, so
@@ -86,6 +91,7 @@ PHASE_SCALE = 0.05                          # Cauchy scale of a phase pair's log
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
 COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
 COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
+RESIDUAL_QUANTILES = np.linspace(0.0, 1.0, 21)  # of the outliers' residuals, stored for the planner's prediction
 
 TaskKey = tuple[str, str]
 
@@ -102,6 +108,7 @@ class TaskFit:
     rows: int
     outliers: int                    # rows more likely in the wide part than in the narrow one
     split: float                     # s from the start where this task's second phase begins
+    outlier_residuals: np.ndarray | None = None   # quantiles of the wide part's rows' W_e - W (RESIDUAL_QUANTILES)
 
     @property
     def q(self) -> int:
@@ -221,7 +228,8 @@ class _Stack:
         return x[self.P:].reshape(N_SCALARS, self.T)
 
     def _rows(self, x: np.ndarray, rate: np.ndarray | None = None):
-        """Per row: residual, narrow variance, share of the narrow part, log likelihood; per task: 1/c²."""
+        """Per row: residual W_e - W, narrow variance, the posterior probability that it belongs to the narrow
+        part, log likelihood; per task: 1/c²."""
         mu, lam, log_om, a, kappa = self._scalars(x)
         rt = self.row_task
         log_c = np.logaddexp(0.0, kappa)                       # the mixture's constants, per task
@@ -242,10 +250,6 @@ class _Stack:
         l2 = base2 - half_log_v - 0.5 * res2v * ic2[rt]
         ll = np.logaddexp(l1, l2)
         return res, v, np.exp(l1 - ll), ll, ic2
-
-    def narrow_share(self, x: np.ndarray) -> np.ndarray:
-        """Per row: the posterior probability that it belongs to the narrow part."""
-        return self._rows(x)[2]
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         values, grad = self.evaluate(x)
@@ -517,9 +521,12 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         stack = _Stack(designs, medians)
         x = stack.map(stack.start(designs, previous))
     covs = stack.laplace(x)
-    narrow = stack.narrow_share(x)
+    residual, _, narrow, _, _ = stack._rows(x)
     out: dict[int, TaskFit] = {}
     for t, code in enumerate(codes):
+        rows = stack.row_slices[t]
+        wide = narrow[rows] < 0.5
+        gross = residual[rows][wide]
         q = int(stack.ps[t])
         p = q // (1 + PHASES)
         trans = np.zeros((1 + PHASES * p, q + N_SCALARS))   # (log W, log s of the cells) from the local parameters
@@ -528,7 +535,8 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
             trans[1:, :q] = -np.hstack([np.kron(np.eye(p), np.ones((PHASES, 1))), np.eye(PHASES * p)])
         out[code] = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
                             cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
-                            outliers=int((narrow[stack.row_slices[t]] < 0.5).sum()), split=float(split[code]))
+                            outliers=int(wide.sum()), split=float(split[code]),
+                            outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else None)
     return out
 
 
@@ -551,7 +559,8 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
-                       outlier_scale=None, rows=0, outliers=0, phase_split=None, synergies=[], posterior=None)
+                       outlier_scale=None, outlier_residuals=[], rows=0, outliers=0, phase_split=None, synergies=[],
+                       posterior=None)
             docs.append(doc)
             continue
         sd, log_var, cells, cell_sd = tf.synergy_sd(), tf.synergy_log_var(), tf.log_s, tf.phase_log_sd()
@@ -564,7 +573,9 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
-                   loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale, rows=tf.rows,
+                   loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
+                   outlier_residuals=[] if tf.outlier_residuals is None else [float(v) for v in tf.outlier_residuals],
+                   rows=tf.rows,
                    outliers=tf.outliers, phase_split=tf.split, synergies=syn,
                    # cov row-major and flat: FerretDB stores no nested arrays
                    posterior={"mean": [tf.log_w, *map(float, cells.ravel())], "cov": [float(v) for v in tf.cov.ravel()]})

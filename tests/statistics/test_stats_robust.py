@@ -101,6 +101,17 @@ def test_a_task_never_seen_alone_is_known_by_its_product():
     assert np.mean(correlations) < -0.2
 
 
+def test_the_gross_executions_residuals_are_stored_for_the_prediction():
+    # planted gross executions need 3-5x their work: their residuals W_e - W are about 2-4 W
+    cell = held_out_cell(0, outliers=0.02)
+    docs = fit(simulate(cell, 300, plan_length=8, seed=100).table(), "robust").cell_model
+    for d in docs:
+        schemas.validate("cell_model", d)
+        q = np.array(d["outlier_residuals"])
+        assert q.size == 21 and (np.diff(q) >= 0).all() and d["outliers"] >= 5
+        assert 2.2 * d["nominal"] < q[10] < 3.8 * d["nominal"], (d["agent"], d["name"], q[10], d["nominal"])
+
+
 def test_warm_refit_after_new_results_equals_a_cold_fit():
     cell = held_out_cell(3, outliers=0.02)
     sim = simulate(cell, 120, plan_length=8, seed=4)
