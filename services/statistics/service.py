@@ -14,6 +14,7 @@ The cell model (method robust, collection `cell_model`, what the planner plans w
 from those results, warm-started from the last fit, after a change but at most once per
 HRC_STATISTICS_CELL_MODEL_INTERVAL while results stream in (a refit costs far more CPU than the
 incremental update, and shares the machine with the cell); only the documents that changed are written.
+At start and on a recompute request it is fitted from scratch.
 """
 from __future__ import annotations
 
@@ -266,6 +267,10 @@ class StatisticsService:
             self.rebuild()
             with self._lock:
                 self.method, self.outliers = method, outliers
+                # from scratch: a warm refit follows the mode it started in, and along a learning campaign's
+                # results that can be the worse one (a stack's 1 200 results: place_orange_box with 40 %
+                # outliers where the cold fit has 26 %, both starts, the better kept)
+                self._model_fits = {}
             self._written.clear()  # a recompute on request compares with the store in full
             return self._write(force=True)
         except st.StoreUnavailable:

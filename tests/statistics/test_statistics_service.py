@@ -133,6 +133,31 @@ def test_cell_model_kept_current_from_every_stored_result(stats, cfg):
     assert d["counter"] == stored[("human_right_arm", "place_white_box")]["counter"] + 1
 
 
+def test_recompute_fits_the_cell_model_from_scratch(stack_env, monkeypatch):
+    """Warm refits follow the posterior mode they start in; a recompute on request starts cold (both
+    starts, the better kept), so a learning campaign's last recompute gives the model a batch fit gives."""
+    import os
+    import subprocess
+
+    import services.statistics.service as service_module
+    from services.statistics.config import StatisticsConfig
+
+    r = subprocess.run([sys.executable, "-m", "services.hrc.main", "import", str(SAFETY_AREAS / "task_results.json")],
+                       env={**os.environ, **stack_env}, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    warm_starts = []
+    fit_tasks = service_module.fit_tasks
+    monkeypatch.setattr(service_module, "fit_tasks",
+                        lambda *a, **k: warm_starts.append(len(k.get("warm") or {})) or fit_tasks(*a, **k))
+    cfg = StatisticsConfig.from_env(stack_env)
+    with Bus(cfg, "statistics") as bus, Store(cfg) as store:
+        svc = service_module.StatisticsService(cfg, bus, store)
+        assert svc.recompute({"method": "robust"})["cell_model"] == 8
+        svc.recompute({"method": "robust"})
+        svc._write(force=True)  # what the writer loop does after a new result: warm
+    assert warm_starts == [0, 0, 8]
+
+
 def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
     """Two learning campaigns in the store (recipes <campaign>-NNN, one designed): the statistics service
     draws their convergence, over the bus and at GET /charts/convergence.png; an unknown reference
