@@ -105,10 +105,11 @@ def run_generator(args) -> dict:
     def say(r: dict, seconds: float | None = None) -> None:
         cpu = (f", {r['choose_cpu_seconds_max']:.2f} s CPU (median {r['choose_cpu_seconds_median']:.2f} s CPU)"
                if "choose_cpu_seconds_max" in r else "")
-        print(f"seed {r['seed']} ({r.get('data', 'plain')} data): MAE of {args.plans} random plans {r['target_mae']:.4f} ({r['random_executions']} "
-              f"executions); designed reach it with {r['designed_plans_to_target']} plans ({r['designed_executions']} "
-              f"executions; MAE after {r['designed'][-1]['plans']} designed plans {r['designed'][-1]['mae']:.4f}); plan "
-              f"choice max {r['choose_seconds_max']:.2f} s wall{cpu}" + (f"; {seconds:.0f} s" if seconds else ""), flush=True)
+        print(f"seed {r['seed']} ({r.get('data', 'plain')} data): MAE of {args.plans} random plans "
+              f"{r['target_mae']:.4f} ({r['random_executions']} executions); designed reach it with "
+              f"{r['designed_plans_to_target']} plans ({r['designed_executions']} executions; MAE after "
+              f"{r['designed'][-1]['plans']} designed plans {r['designed'][-1]['mae']:.4f}); plan choice max "
+              f"{r['choose_seconds_max']:.2f} s wall{cpu}" + (f"; {seconds:.0f} s" if seconds else ""), flush=True)
 
     out = [r for f in args.inputs for r in json.loads(Path(f).read_text())["seeds"]]  # runs of other processes
     for r in out:

@@ -12,7 +12,7 @@ robust to gross outliers: dropped parts, protective stops the model's phases can
 part of what the cell does, so each execution is a gross one with probability ε, its work then W plus
 a residual drawn from the fit's own gross executions' (`outlier_residuals`, their quantiles). Leaving
 them out predicted the simulated cell's synergy plan 14 % short (bench/bench_plan_prediction.py on a
-stack's learning results: 69.2 s predicted, 80.6 s executed; with them 75.6 s). `gross_share` says
+stack's learning results: 69.2 s predicted, 80.6 s executed; with them 75.5 s). `gross_share` says
 how likely a run has at least one: 1 - Π_k (1 - ε_k).
 Without a posterior (paper values) only the point prediction exists.
 
@@ -101,12 +101,14 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     gross = 1.0 - float(np.prod([1.0 - p.outlier_share for p in task_post if p]))
     noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
     extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
-    share = np.array([p.outlier_share if p is not None and p.outlier_residuals is not None else 0.0 for p in task_post])
+    share = np.array([p.outlier_share if p is not None and p.outlier_residuals is not None else 0.0
+                      for p in task_post])
     is_gross = rng.random((samples, n_tasks))[:, by_id] < share
     level_drawn = rng.random((samples, n_tasks))[:, by_id]
     for k in np.flatnonzero(share > 0):
         q = task_post[k].outlier_residuals
-        noise[:, k] = np.where(is_gross[:, k], np.interp(level_drawn[:, k], np.linspace(0.0, 1.0, q.size), q), noise[:, k])
+        residual = np.interp(level_drawn[:, k], np.linspace(0.0, 1.0, q.size), q)
+        noise[:, k] = np.where(is_gross[:, k], residual, noise[:, k])
     extra = np.where(is_gross, 0.0, extra)   # a gross execution's residual is its whole excess
     fixed = np.empty(n_nodes)   # d̂ of the nodes without a posterior
     fixed[prep.node] = prep.work

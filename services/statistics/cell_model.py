@@ -36,7 +36,7 @@ task that is never seen alone; with the loss held at a first fit's, refits did n
 The wide part keeps the fit robust, but its executions are part of what the cell does: the rows more
 likely in it leave the quantiles of their residuals W_e - W_i (`outlier_residuals`), which the
 planner's prediction draws a gross execution from (the wide Gaussian is symmetric, its mean 0: it
-says how unusual, not how much longer). In the simulated cell the fit puts 6-26 % of the robot's
+says how unusual, not how much longer). In the simulated cell the fit puts 2-26 % of the robot's
 executions there, among them protective stops that the two phases cannot place.
 
 Likelihood of the observed end times (as in rate.py): the map from works to end times is
