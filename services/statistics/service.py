@@ -14,7 +14,8 @@ The cell model (method robust, collection `cell_model`, what the planner plans w
 from those results, warm-started from the last fit, after a change but at most once per
 HRC_STATISTICS_CELL_MODEL_INTERVAL while results stream in (a refit costs far more CPU than the
 incremental update, and shares the machine with the cell); only the documents that changed are written.
-At start and on a recompute request it is fitted from scratch.
+At start, on a recompute request and whenever the results have grown by half since the last such fit,
+it is fitted from scratch.
 """
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ from .durations import duration_arrays
 from .synergy import pair_counters, table_pairs
 
 log = logging.getLogger("statistics")
+COLD_REFIT_GROWTH = 1.5   # the cell model is refitted from scratch when the results have grown this much
 
 CHART_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 FIT_FIELDS = ("name", "agent", "outcome", "recipe", "t_start", "t_end")
@@ -54,6 +56,7 @@ class StatisticsService:
         self._model_fits: dict = {}  # (agent, task) -> the last cell-model fit (warm start)
         self._model_fitted_at = -float("inf")  # monotonic time of the last cell-model refit
         self._model_results = 0                # results it saw
+        self._model_cold_results = 0           # results of the last fit from scratch
         self._during_rebuild: list[dict[str, Any]] | None = None  # results announced while rebuilding
         self._written: dict[str, dict[tuple, dict[str, Any]]] = {}  # what the last write left in the store
         self._write_lock = threading.Lock()  # the writer loop and a recompute request both write
@@ -159,7 +162,12 @@ class StatisticsService:
                                         [bool(r["outcome"]) for r in results])
         pairs = table_pairs(table)
         outliers = self.outliers and self.method == ROBUST
-        fits = fit_tasks(table, pairs, outliers=outliers, warm=self._model_fits)
+        # warm from the last fit, but from scratch once the results have grown by COLD_REFIT_GROWTH since the
+        # last such fit: a warm refit follows the mode it started in (amortised: a geometric series of fits)
+        cold = not self._model_fits or n >= COLD_REFIT_GROWTH * self._model_cold_results
+        fits = fit_tasks(table, pairs, outliers=outliers, warm={} if cold else self._model_fits)
+        if cold:
+            self._model_cold_results = n
         self._model_fits = {table.task_key(c): f for c, f in fits.items()}
         docs = cell_model_documents(table, pairs, pair_counters(table, pairs), duration_arrays(table),
                                     outliers=outliers, fits=fits)

@@ -135,7 +135,8 @@ def test_cell_model_kept_current_from_every_stored_result(stats, cfg):
 
 def test_recompute_fits_the_cell_model_from_scratch(stack_env, monkeypatch):
     """Warm refits follow the posterior mode they start in; a recompute on request starts cold (both
-    starts, the better kept), so a learning campaign's last recompute gives the model a batch fit gives."""
+    starts, the better kept), so a learning campaign's last recompute gives the model a batch fit gives,
+    and so does a refit once the results have grown by half since the last fit from scratch."""
     import os
     import subprocess
 
@@ -155,7 +156,12 @@ def test_recompute_fits_the_cell_model_from_scratch(stack_env, monkeypatch):
         assert svc.recompute({"method": "robust"})["cell_model"] == 8
         svc.recompute({"method": "robust"})
         svc._write(force=True)  # what the writer loop does after a new result: warm
-    assert warm_starts == [0, 0, 8]
+        # once the results have grown by half since the last fit from scratch: from scratch again
+        for k, d in enumerate(extjson.read_documents(SAFETY_AREAS / "task_results.json")[:700]):
+            svc.on_result({**d, "recipe": f"grown-{d['recipe']}", "idempotency_key": f"grown/{k}"})
+        svc._write(force=True)
+        svc._write(force=True)
+    assert warm_starts == [0, 0, 8, 0, 8]
 
 
 def test_convergence_chart_of_the_learning_campaigns(start, stack_env, cfg):
