@@ -43,6 +43,7 @@ def run_plan(
     position) listed for it has ended; until then its agent is idle."""
     for agent in plan:
         cell.tasks_of(agent)  # validates the agent name
+    waits = waits or {}
     started = {agent: 0 for agent in plan}
     ended: set[tuple[str, int]] = set()
     running: dict[str, int] = {}
@@ -50,7 +51,7 @@ def run_plan(
 
     def next_for(agent: str) -> None:
         k = started.get(agent, 0)
-        if k < len(plan.get(agent, ())) and all(w in ended for w in (waits or {}).get((agent, k), ())):
+        if k < len(plan.get(agent, ())) and all(w in ended for w in waits.get((agent, k), ())):
             cell.start_task(agent, plan[agent][k])
             started[agent], running[agent] = k + 1, k
         else:

@@ -98,11 +98,12 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     task_post = [post[prep.node[k]] for k in range(n_tasks)]
     sigma = np.array([p.spread if p else 0.0 for p in task_post])
     omega = np.array([p.loss_cv if p else 0.0 for p in task_post])
-    gross = 1.0 - float(np.prod([1.0 - p.outlier_share for p in task_post if p]))
     noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
     extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
+    # a task the fit saw no gross execution of has none to draw from: its share does not count
     share = np.array([p.outlier_share if p is not None and p.outlier_residuals is not None else 0.0
                       for p in task_post])
+    gross = 1.0 - float(np.prod(1.0 - share))
     is_gross = rng.random((samples, n_tasks))[:, by_id] < share
     level_drawn = rng.random((samples, n_tasks))[:, by_id]
     for k in np.flatnonzero(share > 0):

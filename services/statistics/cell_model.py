@@ -63,7 +63,7 @@ its MAP on a random subsample first and refines it on all rows (`_coarse_to_fine
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -108,7 +108,8 @@ class TaskFit:
     rows: int
     outliers: int                    # rows more likely in the wide part than in the narrow one
     split: float                     # s from the start where this task's second phase begins
-    outlier_residuals: np.ndarray | None = None   # quantiles of the wide part's rows' W_e - W (RESIDUAL_QUANTILES)
+    outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
+    # of the wide part's rows' W_e - W; empty when no row is more likely there
 
     @property
     def q(self) -> int:
@@ -536,7 +537,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         out[code] = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
                             cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
                             outliers=int(wide.sum()), split=float(split[code]),
-                            outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else None)
+                            outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
     return out
 
 
@@ -574,7 +575,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
-                   outlier_residuals=[] if tf.outlier_residuals is None else [float(v) for v in tf.outlier_residuals],
+                   outlier_residuals=[float(v) for v in tf.outlier_residuals],
                    rows=tf.rows,
                    outliers=tf.outliers, phase_split=tf.split, synergies=syn,
                    # cov row-major and flat: FerretDB stores no nested arrays

@@ -275,10 +275,7 @@ class StatisticsService:
             self.rebuild()
             with self._lock:
                 self.method, self.outliers = method, outliers
-                # from scratch: a warm refit follows the mode it started in, and along a learning campaign's
-                # results that can be the worse one (a stack's 1 200 results: place_orange_box with 40 %
-                # outliers where the cold fit has 26 %, both starts, the better kept)
-                self._model_fits = {}
+                self._model_fits = {}  # so the refit below is from scratch (see _cell_model)
             self._written.clear()  # a recompute on request compares with the store in full
             return self._write(force=True)
         except st.StoreUnavailable:

@@ -16,13 +16,18 @@ from services.runtime.collections import task_results
 from services.runtime.store import Store
 
 
-@pytest.fixture
-def stats(start, stack_env, cfg):
+def import_authors_results(stack_env) -> None:
+    """The authors' 1 224 results into the test's store, as `hrc import` puts them."""
     import os
     import subprocess
     r = subprocess.run([sys.executable, "-m", "services.hrc.main", "import", str(SAFETY_AREAS / "task_results.json")],
                        env={**os.environ, **stack_env}, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.fixture
+def stats(start, stack_env, cfg):
+    import_authors_results(stack_env)
     start([sys.executable, "-m", "services.statistics"], {**stack_env, "HRC_STATISTICS_WRITE_INTERVAL": "0.1"}, "stats")
     with Bus(cfg, "operator") as bus, Store(cfg) as store:
         wait_until(lambda: "statistics" in bus.alive_services(0.3), 20, what="statistics alive")
@@ -137,15 +142,10 @@ def test_recompute_fits_the_cell_model_from_scratch(stack_env, monkeypatch):
     """Warm refits follow the posterior mode they start in; a recompute on request starts cold (both
     starts, the better kept), so a learning campaign's last recompute gives the model a batch fit gives,
     and so does a refit once the results have grown by half since the last fit from scratch."""
-    import os
-    import subprocess
-
     import services.statistics.service as service_module
     from services.statistics.config import StatisticsConfig
 
-    r = subprocess.run([sys.executable, "-m", "services.hrc.main", "import", str(SAFETY_AREAS / "task_results.json")],
-                       env={**os.environ, **stack_env}, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
+    import_authors_results(stack_env)
     warm_starts = []
     fit_tasks = service_module.fit_tasks
     monkeypatch.setattr(service_module, "fit_tasks",
