@@ -74,6 +74,20 @@ def _residuals(values: Any, agent: str, name: str) -> np.ndarray | None:
     return q
 
 
+def _shares(values: list[Any], agent: str, name: str) -> np.ndarray | None:
+    """The synergies' phases_outlier_share, (columns, 4) probabilities; None when any is missing (an
+    older document: the task's outlier_share stands for all contexts)."""
+    if any(v is None for v in values):
+        return None
+    try:
+        shares = np.array(values, dtype=float).reshape(len(values), 4)
+    except (TypeError, ValueError):
+        raise PlanningError(f"cell model ({agent}, {name}): phases_outlier_share must be four numbers") from None
+    if not np.all((shares >= 0) & (shares <= 1)):
+        raise PlanningError(f"cell model ({agent}, {name}): phases_outlier_share must be probabilities in [0, 1]")
+    return shares
+
+
 @dataclass
 class TaskPosterior:
     """One task's posterior from the cell model: (log W, log s_1..p) ~ N(mean, cov) jointly; one
@@ -89,6 +103,19 @@ class TaskPosterior:
     outlier_share: float = 0.0
     outlier_scale: float = 1.0
     outlier_residuals: np.ndarray | None = None
+    phase_outlier_share: np.ndarray | None = None   # (columns, 4): the share in each phase pair beside that task
+    alone_outlier_share: float | None = None        # while the others are idle
+
+    def gross_probability(self, beside: np.ndarray, unknown: float = 0.0) -> float:
+        """Probability that an execution is a gross one, given the fractions of its time in each phase
+        pair beside each column's task (`beside`, (columns, 4)) and beside tasks the model has no column
+        for (`unknown`, counted at outlier_share); the rest of its time is alone."""
+        if self.phase_outlier_share is None:
+            return self.outlier_share
+        share_alone = self.outlier_share if self.alone_outlier_share is None else self.alone_outlier_share
+        alone = max(0.0, 1.0 - float(beside.sum()) - unknown)
+        p = float((beside * self.phase_outlier_share).sum()) + unknown * self.outlier_share + alone * share_alone
+        return min(1.0, p)
 
 
 @dataclass
@@ -206,7 +233,10 @@ class CellModel:
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
                     outlier_share=float(doc.get("outlier_share") or 0.0),
                     outlier_scale=float(doc.get("outlier_scale") or 1.0),
-                    outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name))
+                    outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name),
+                    phase_outlier_share=_shares([s.get("phases_outlier_share") for s in syn], agent, name)
+                    if with_phases else None,
+                    alone_outlier_share=_number(doc.get("outlier_share_alone")))
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

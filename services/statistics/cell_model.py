@@ -15,9 +15,12 @@ each is into its task: a human reaching for a blue cube is far from the robot fo
 and at the shared area after; the robot placing an orange cube starts at the far end of its axis
 and ends beside the shared area (measured in the simulated cell: the robot's place_orange takes 5.7 s
 when the human starts pick_blue 3 s before or after it, 14-20 s when they start together). So each
-execution has two phases, before and after its split h_i (half the first quartile of the task's
-durations: about half its duration alone, counted from its start, so a stop stretches the phase it
-happens in), and s_ij has four values, one per phase pair (i before/after x j before/after). They are
+execution has two phases, before and after its split h_i, counted from its start (so a stop
+stretches the phase it happens in), and s_ij has four values, one per phase pair (i before/after x
+j before/after). Where a task comes near the others differs by task (the robot's place_orange
+reaches the shared area late), so h_i is chosen per task by the posterior among fractions of the
+first quartile of its durations (about its duration alone; `select_splits`) in a cold fit, and kept
+by the warm refits after it. They are
 pooled: log s = θ̄_ij + δ_ij,ph with θ̄ ~ N(0, 0.5²) and δ ~ Cauchy(0, 0.05), the phases share the
 pair's level unless the data say otherwise, and then they may differ a lot (a protective stop in one
 phase pair only). The planner's evaluator follows the same phases (events at the splits).
@@ -36,8 +39,10 @@ task that is never seen alone; with the loss held at a first fit's, refits did n
 The wide part keeps the fit robust, but its executions are part of what the cell does: the rows more
 likely in it leave the quantiles of their residuals W_e - W_i (`outlier_residuals`), which the
 planner's prediction draws a gross execution from (the wide Gaussian is symmetric, its mean 0: it
-says how unusual, not how much longer). In the simulated cell the fit puts 2-26 % of the robot's
-executions there, among them protective stops that the two phases cannot place.
+says how unusual, not how much longer), and the share of them in each phase pair beside each task
+and alone (`gross_shares`), which say how likely a plan's own pairings meet one. In the simulated
+cell the fit puts 2-26 % of the robot's executions there, among them protective stops that the two
+phases cannot place.
 
 Likelihood of the observed end times (as in rate.py): the map from works to end times is
 triangular in time with dW_e/dt_end = ρ at e's end, so
@@ -62,6 +67,7 @@ its MAP on a random subsample first and refines it on all rows (`_coarse_to_fine
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,7 +78,7 @@ from threadpoolctl import threadpool_limits
 
 from .rate import _Design, _designs
 from .records import ResultTable
-from .overlaps import OverlapPairs
+from .overlaps import OverlapPairs, overlap_pairs
 from .synergy import CounterKey, outlier_mask
 
 METHOD = "robust"
@@ -86,11 +92,19 @@ PRIOR_OUTLIER_SHARE = (1.0, 19.0)           # Beta on ε (mean 5 %)
 PRIOR_OUTLIER_SCALE = (math.log(9.0), 1.5)  # on κ = log(c - 1): the wide part ~10x the narrow one
 MAX_STEP = 2.0                              # longest BFGS step in any (log) parameter
 PHASES = 4                                  # per column: (this task, the other) each before or after its split
-SPLIT = (0.25, 0.5)                         # a task's split: half (0.5) its durations' first quartile (0.25)
+DEFAULT_SPLIT = 0.5                         # a task's split before one is chosen: half its durations' first quartile
+SPLIT_GRID = (0.2, 0.35, 0.5, 0.65, 0.8, 0.95)  # the splits a task may have (fractions of that quartile)
+SPLIT_PASSES = 2                            # rounds over the tasks at choosing their splits
+SPLIT_MARGIN = 3.0                          # log posterior a new split must gain, else the current one stays (in a
+#                                             process without phases a chance gain passed 2; the simulated cell's cliffs gain 15-160)
+SPLIT_TOL = 1e-2                            # a choice's fits stop when a step gains less (log posterior)
+SPLIT_MAXITER = 60                          # and after this many steps (from the current MAP: a few suffice)
+SPLIT_SAMPLE = 1500                         # results (whole recipes) the choice is fitted on
 PHASE_SCALE = 0.05                          # Cauchy scale of a phase pair's log s around its column's level
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
 COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
 COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
+GROSS_PRIOR_ROWS = 5.0                      # rows' worth of the task's ε each context's gross share starts from
 RESIDUAL_QUANTILES = np.linspace(0.0, 1.0, 21)  # of the outliers' residuals, stored for the planner's prediction
 
 TaskKey = tuple[str, str]
@@ -108,8 +122,11 @@ class TaskFit:
     rows: int
     outliers: int                    # rows more likely in the wide part than in the narrow one
     split: float                     # s from the start where this task's second phase begins
+    split_fraction: float            # the same as a fraction of its durations' first quartile (select_splits)
     outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
     # of the wide part's rows' W_e - W; empty when no row is more likely there
+    phase_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros((0, PHASES)))  # (p, 4): gross_shares
+    alone_outlier_share: float = 0.0                                                # while the others are idle
 
     @property
     def q(self) -> int:
@@ -350,8 +367,8 @@ class _Stack:
         posterior barely moves, so its curvature still holds: a few iterations)."""
         return self.bfgs(x0, hinv)[0]
 
-    def bfgs(self, x0: np.ndarray, hinv: list[np.ndarray] | None = None, maxiter: int = 300
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def bfgs(self, x0: np.ndarray, hinv: list[np.ndarray] | None = None, maxiter: int = 300,
+             tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """BFGS on every task at once: one stacked evaluation moves all of them, each with its own
         backtracking line search and inverse-Hessian estimate (started from the Hessian at x0, or from
         `hinv`, the last fit's). Returns the minimiser and the per-task values there."""
@@ -392,7 +409,7 @@ class _Stack:
                 alpha[~accepted] *= 0.5
             for t in np.flatnonzero(active):
                 idx = self.local[t]
-                if not accepted[t] or f[t] - f_new[t] <= 1e-12 * max(1.0, abs(f[t])) \
+                if not accepted[t] or f[t] - f_new[t] <= max(tol, 1e-12 * max(1.0, abs(f[t]))) \
                         or np.abs(g_new[idx]).max() < 1e-7 * max(1.0, abs(f_new[t])):
                     active[t] = False
                     continue
@@ -454,10 +471,9 @@ def fit_tasks(table: ResultTable, pairs: OverlapPairs, *, outliers: bool = False
         return _fit_tasks(table, pairs, outliers, seed, warm or {})
 
 
-def task_splits(table: ResultTable) -> np.ndarray:
-    """Per task code: where its second phase begins, s from its start: half the first quartile of its
-    successful durations (of all its durations if none succeeded), about half its duration alone."""
-    q, f = SPLIT
+def task_quartiles(table: ResultTable) -> np.ndarray:
+    """Per task code: the first quartile of its successful durations (of all its durations if none
+    succeeded; inf without any), about its duration alone: the unit of its phase split."""
     dur = table.duration
     out = np.full(len(table.task_name), np.inf)
     for code in range(len(table.task_name)):
@@ -465,8 +481,80 @@ def task_splits(table: ResultTable) -> np.ndarray:
         ok = mine & table.success
         pick = dur[ok] if ok.any() else dur[mine]
         if pick.size:
-            out[code] = f * float(np.quantile(pick, q))
+            out[code] = float(np.quantile(pick, NOMINAL_QUANTILE))
     return out
+
+
+def _recipe_sample(table: ResultTable, limit: int, seed: int) -> ResultTable:
+    """Whole recipes drawn at random up to `limit` results (all if the table is no larger): a sample
+    that keeps every execution's concurrency."""
+    if len(table) <= limit:
+        return table
+    order = np.random.default_rng(seed).permutation(len(table.recipes))
+    size = np.bincount(table.recipe, minlength=len(table.recipes))[order]
+    chosen = order[:max(1, int(np.searchsorted(np.cumsum(size), limit, side="right")))]
+    keep = np.isin(table.recipe, chosen)
+    return dataclasses.replace(table, task=table.task[keep], recipe=table.recipe[keep], t_start=table.t_start[keep],
+                               t_end=table.t_end[keep], success=table.success[keep], ids=None, skipped=[])
+
+
+def select_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Per task code: where its second phase begins, as a fraction of its first quartile, chosen from
+    SPLIT_GRID by the posterior. The split is where a task comes near the others or leaves them (in
+    the simulated cell the robot's place_orange reaches the shared area late in the task), so it
+    differs by task; half of every task put those cliffs in the wrong place (issue 13). A split
+    shapes its own task's rows and those of the tasks beside it (their phase pairs), so each choice
+    goes by the whole posterior: task by task (SPLIT_PASSES over them) each candidate is refitted
+    from the current MAP and kept if it gains more than SPLIT_MARGIN (a flat choice stays put).
+    Fitted on a sample of whole recipes (SPLIT_SAMPLE results)."""
+    sample = _recipe_sample(table, SPLIT_SAMPLE, seed)
+    pairs = overlap_pairs(sample.recipe, sample.t_start, sample.t_end, sample.agent)
+    present = [t for t in codes if (sample.success & (sample.task == t)).any()]
+    fraction = np.full(len(table.task_name), DEFAULT_SPLIT)
+    if not present:
+        return fraction
+
+    def stack_at(frac: np.ndarray, tasks: list[int]) -> tuple[_Stack, list[_Design]]:
+        by_task = _designs(sample, pairs, frac * quartile)
+        designs = [by_task[present[i]][1] if present[i] in by_task else
+                   _alone_design(sample.duration[rows], rows)
+                   for i in tasks for rows in [np.flatnonzero(sample.success & (sample.task == present[i]))]]
+        return _Stack(designs, quartile[[present[i] for i in tasks]]), designs
+
+    everything = list(range(len(present)))
+    stack, designs = stack_at(fraction, everything)
+    x = stack.map(stack.start(designs, [None] * len(present)))
+    values = stack.evaluate(x)[0]
+    agent_of = table.task_agent[present]
+    for _ in range(SPLIT_PASSES):
+        stack = stack_at(fraction, everything)[0]
+        hinv = stack.laplace(x, floor=1e-3)
+        for i, t in enumerate(present):
+            # a split changes its task's rows and those of the other agents' tasks (their phase pairs)
+            moved = [i] + [j for j in everything if agent_of[j] != agent_of[i]]
+            idx = [stack.local[j] for j in moved]
+            best_gain, best_f, best_x = SPLIT_MARGIN, None, None
+            for f in SPLIT_GRID:
+                if f == fraction[t]:
+                    continue
+                trial = fraction.copy()
+                trial[t] = f
+                sub = stack_at(trial, moved)[0]
+                x0 = np.empty(sub.P + N_SCALARS * sub.T)
+                for k, j in enumerate(idx):
+                    x0[sub.local[k]] = x[j]
+                x_f, v_f = sub.bfgs(x0, [hinv[j] for j in moved], maxiter=SPLIT_MAXITER, tol=SPLIT_TOL)
+                gain = float(values[moved].sum() - v_f.sum())
+                if gain > best_gain:
+                    best_gain, best_f, best_x = gain, f, (sub, x_f, v_f)
+            if best_f is not None:
+                sub, x_f, v_f = best_x
+                fraction[t] = best_f
+                x = x.copy()
+                for k, j in enumerate(idx):
+                    x[j] = x_f[sub.local[k]]
+                values[moved] = v_f
+    return fraction
 
 
 def _coarse_to_fine(stack: _Stack, designs: list[_Design], medians: np.ndarray,
@@ -486,12 +574,18 @@ def _coarse_to_fine(stack: _Stack, designs: list[_Design], medians: np.ndarray,
 
 def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: int,
                warm: dict[TaskKey, TaskFit]) -> dict[int, TaskFit]:
-    split = task_splits(table)
-    by_task = _designs(table, pairs, split)
     ok = table.success
     codes = np.unique(table.task[ok]).tolist()
     if not codes:
         return {}
+    quartile = task_quartiles(table)
+    known = [warm.get(table.task_key(t)) for t in range(len(table.task_name))]
+    if all(known[t] is not None for t in codes):   # a warm refit keeps the last fit's phases
+        fraction = np.array([k.split_fraction if k is not None else DEFAULT_SPLIT for k in known])
+    else:
+        fraction = select_splits(table, codes, quartile, seed)
+    split = fraction * quartile
+    by_task = _designs(table, pairs, split)
     columns, designs, medians, starts = [], [], [], []
     for t in codes:
         rows = np.flatnonzero(ok & (table.task == t))
@@ -534,11 +628,32 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         trans[0, q] = 1.0
         if p:
             trans[1:, :q] = -np.hstack([np.kron(np.eye(p), np.ones((PHASES, 1))), np.eye(PHASES * p)])
-        out[code] = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
-                            cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
-                            outliers=int(wide.sum()), split=float(split[code]),
-                            outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
+        fit = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
+                      cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
+                      outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
+                      outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
+        fit.phase_outlier_share, fit.alone_outlier_share = gross_shares(designs[t], 1.0 - narrow[rows],
+                                                                        fit.outlier_share)
+        out[code] = fit
     return out
+
+
+def gross_shares(design: _Design, wide: np.ndarray, share: float) -> tuple[np.ndarray, float]:
+    """Where the gross executions happen: per phase pair of each column (p, 4) the share of the wide
+    part among the rows' time in it (each row weighted by the fraction of its time there), and the
+    same for the time the others were idle, each shrunk to the task's share ε by GROSS_PRIOR_ROWS
+    rows. In the simulated cell a protective stop happens beside a few tasks only, in some phases
+    (the robot's place_orange when the human reaches for a blue cube as it arrives), so one ε for all
+    contexts predicted stops in plans that never meet them; the planner's prediction weights these
+    by a plan's own overlaps."""
+    dur = np.maximum(design.idle + np.bincount(design.seg_row, weights=design.seg_len, minlength=design.n), 1e-9)
+    cells = design.incidence.shape[1]
+    inc = design.incidence.tocoo()
+    beside = np.zeros((design.n, cells))
+    np.add.at(beside, (design.seg_row[inc.row], inc.col), design.seg_len[inc.row])
+    weights = np.column_stack([beside, design.idle]) / dur[:, None]
+    shares = (wide @ weights + GROSS_PRIOR_ROWS * share) / (weights.sum(axis=0) + GROSS_PRIOR_ROWS)
+    return shares[:cells].reshape(-1, PHASES), float(shares[cells])
 
 
 def _num(x: float | None) -> float | None:
@@ -560,6 +675,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
+                       outlier_share_alone=None,
                        outlier_scale=None, outlier_residuals=[], rows=0, outliers=0, phase_split=None, synergies=[],
                        posterior=None)
             docs.append(doc)
@@ -572,9 +688,11 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
+                        "phases_outlier_share": [float(v) for v in tf.phase_outlier_share[k]],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
+                   outlier_share_alone=tf.alone_outlier_share,
                    outlier_residuals=[float(v) for v in tf.outlier_residuals],
                    rows=tf.rows,
                    outliers=tf.outliers, phase_split=tf.split, synergies=syn,

@@ -1,5 +1,6 @@
 """The Monte Carlo prediction of a plan's makespan includes the cell model's gross executions (issue 13):
-with probability outlier_share an execution's work is W plus a residual from outlier_residuals."""
+with the probability of the contexts the plan runs it in (the gross share beside each task, or alone), an
+execution's work is W plus a residual from outlier_residuals."""
 import numpy as np
 import pytest
 
@@ -26,7 +27,8 @@ def test_a_gross_execution_adds_its_residual_with_the_outlier_share(fitted):
     post = model.posterior[(agent, name)]
     post.outlier_share, post.outlier_residuals = 0.0, None
     regular = predict(plan, model, samples=2000, seed=3)
-    post.outlier_share, post.outlier_residuals = 0.5, np.full(21, 10.0)
+    # the plan runs one agent only: its executions are alone, at the share the fit found while the others idled
+    post.alone_outlier_share, post.outlier_residuals = 0.5, np.full(21, 10.0)
     gross = predict(plan, model, samples=2000, seed=3)
     # half of the 4 executions 10 s longer on average (the same draws otherwise: common random numbers)
     assert gross.mean - regular.mean == pytest.approx(4 * 0.5 * 10.0, abs=1.5)
@@ -39,3 +41,28 @@ def test_outlier_residuals_must_be_increasing_quantiles(fitted):
     docs[0]["outlier_residuals"] = [3.0, 1.0]
     with pytest.raises(PlanningError, match="outlier_residuals must be increasing"):
         CellModel.from_cell_model(docs, result.task_durations)
+
+
+def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
+    # a protective stop happens beside one task of the other agent only: a plan that runs the task
+    # beside that one is predicted to meet it, a plan that runs it beside the other is not
+    cell, result = fitted
+    model = CellModel.from_cell_model(result.cell_model, result.task_durations)
+    robot, human = cell.agents
+    x = cell.tasks(robot)[0]
+    risky, safe = cell.tasks(human)
+    post = model.posterior[(robot, x)]
+    shares = {risky: 0.8, safe: 0.0}
+    post.phase_outlier_share = np.array([[shares.get(name, 0.0)] * 4 for _, name in post.columns])
+    post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
+    for (agent, name), other in model.posterior.items():
+        if (agent, name) != (robot, x):
+            other.outlier_residuals = None   # only x's gross executions
+    predicted = {}
+    for beside in (risky, safe):   # the human's three executions last longer than x: x runs beside them throughout
+        plan = Plan(tasks=[PlannedTask(id="x", name=x, agent=robot)] + [
+            PlannedTask(id=f"h{k}", name=beside, agent=human, precedence=(f"h{k - 1}",) if k else ()) for k in range(3)])
+        predicted[beside] = predict(plan, model, samples=2000, seed=5)
+    assert predicted[safe].gross_share == 0.0
+    assert predicted[risky].gross_share == pytest.approx(0.8)
+    assert predicted[risky].mean > predicted[safe].mean + 0.5 * 20.0 * 0.8

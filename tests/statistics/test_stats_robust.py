@@ -156,3 +156,39 @@ def test_robust_on_the_authors_data(results):
     assert {d["name"] for d in res.cell_model} == {d["name"] for d in res.task_durations}
     # the authors' durations collection is the paper's, whatever the synergy method
     assert res.task_durations == fit(results, "paper").task_durations
+
+
+def phase_cell_results(recipes: int, seed: int, split_a: float) -> list[dict]:
+    """Results of a cell that follows the cell model's own law with phases (the planner's simulator
+    is that law): the robot's task a (W 6 s) is slowed 4x by the human's c only while both are in
+    their second phases, a's from split_a s on, c's from 2.5 s; nothing else interacts."""
+    from services.planner.evaluator import simulate as rate_process
+
+    rng = np.random.default_rng(seed)
+    names, agents = ["a", "b", "c", "d"], ["robot", "robot", "human", "human"]
+    work = np.array([6.0, 5.0, 5.0, 6.0])
+    coupling = np.zeros((8, 8))
+    coupling[2 * 0 + 1, 2 * 2 + 1] = 1 - 1 / 4.0   # (a after, c after)
+    split = [split_a, 2.5, 2.5, 3.0]
+    docs = []
+    for r in range(recipes):
+        tasks = np.r_[rng.integers(0, 2, 6), rng.integers(2, 4, 6)]
+        sequences = [list(range(6)), list(range(6, 12))]
+        release = [0.0] * 12
+        release[0], release[6] = rng.uniform(0, 4, 2)
+        start, end = rate_process(sequences, [[] for _ in tasks], list(work[tasks] * (1 + 0.03 * rng.standard_normal(12))),
+                                  coupling.tolist(), node=tasks.tolist(), release=release,
+                                  split=[split[t] for t in tasks])
+        docs += [{"agent": agents[t], "name": names[t], "recipe": f"r{r}", "outcome": 1,
+                  "t_start": 1.7e9 + 1e4 * r + s, "t_end": 1.7e9 + 1e4 * r + e} for t, s, e in zip(tasks, start, end)]
+    return docs
+
+
+def test_each_task_s_phase_split_is_chosen_where_its_behaviour_changes():
+    # a is slowed only from 4.8 s into it (beside c's second phase): half its duration (3 s) puts that
+    # cliff in the wrong place; the chosen split lands within a grid step of the planted one
+    docs = fit(phase_cell_results(150, 0, split_a=4.8), "robust").cell_model
+    a = next(d for d in docs if d["name"] == "a")
+    assert abs(a["phase_split"] - 4.8) < 0.15 * 6.0, a["phase_split"]
+    cells = next(s for s in a["synergies"] if s["concurrent_skill"] == "c")["phases"]
+    assert cells[3] > 2.5 and max(cells[:3]) < 1.3, cells
