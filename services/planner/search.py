@@ -18,6 +18,7 @@ import math
 import random
 import time
 from dataclasses import dataclass, field
+from typing import Sequence
 
 from .evaluator import Deadlock, model_coupling, simulate
 from .model import CellModel
@@ -69,6 +70,7 @@ class SequenceSearch:
         self.evaluations = 0
         self.elite: dict[tuple, tuple[float, Candidate]] = {}  # the best distinct candidates seen (run)
         self.elite_size = 0
+        self.drift = 0.0   # > 0: a schedule's cost is its mean makespan over agent-speed scenarios (cost)
 
     def candidate_from(self, assignment: dict[str, str], starts: dict[str, float]) -> Candidate:
         seqs: dict[str, list[str]] = {a: [] for a in self.agents}
@@ -97,8 +99,9 @@ class SequenceSearch:
             seqs[a].append(h)
         return Candidate(seqs)
 
-    def decode(self, cand: Candidate) -> Decoded | None:
-        """Exact schedule of a candidate, None if its orders and precedences deadlock."""
+    def decode(self, cand: Candidate, speed: Sequence[float] | None = None) -> Decoded | None:
+        """Exact schedule of a candidate, None if its orders and precedences deadlock; `speed`: each
+        agent's work as a multiple of the model's (a scenario of cost)."""
         self.evaluations += 1
         tasks, index = self.tasks, self.index
         assign = [""] * self.n
@@ -117,6 +120,8 @@ class SequenceSearch:
         for k_id, ws in cand.waits.items():
             preds[index[k_id]].extend(index[w] for w in ws)
         work = [tasks[k].seconds[assign[k]] for k in range(self.n)]
+        if speed is not None:
+            work = [w * speed[self.agent_index[assign[k]]] for k, w in enumerate(work)]
         node = [self.node_of[k][assign[k]] for k in range(self.n)]
         try:
             split = None if self.node_split is None else [self.node_split[u] for u in node]
@@ -128,8 +133,19 @@ class SequenceSearch:
         return Decoded(max(end), dict(zip(ids, assign)), dict(zip(ids, start)), dict(zip(ids, end)), prec)
 
     def cost(self, cand: Candidate) -> float:
+        """The makespan; with `drift`, its mean over the model's speeds and each agent in turn `drift`
+        slower. The cell's timing wanders (one agent falls behind the other by seconds over a plan),
+        and where the model has a cliff (a protective stop when two tasks meet in the wrong phases) the
+        point model's best schedule sits right at its edge: a fragile plan. The scenarios make a
+        schedule pay for that edge, so the search keeps a margin."""
         d = self.decode(cand)
-        return math.inf if d is None else d.makespan
+        if d is None or not self.drift:
+            return math.inf if d is None else d.makespan
+        total = d.makespan
+        for a in range(len(self.agents)):
+            speed = [1.0 + self.drift * (b == a) for b in range(len(self.agents))]
+            total += self.decode(cand, speed).makespan
+        return total / (1 + len(self.agents))
 
     # ---- moves ----
     def _agent_of(self, cand: Candidate) -> dict[str, str]:

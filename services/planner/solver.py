@@ -20,7 +20,10 @@ Modes
   Search: CP-SAT alone finds poor schedules for this coupled model in seconds, so the baseline CP-SAT
   plan seeds a simulated-annealing search over orders/assignment/waits under the exact evaluator
   (``search.py``); its best schedule becomes a complete hint for the CP-SAT synergy model, which
-  then improves and bounds it. The better of the two (under the evaluator) is returned.
+  then improves and bounds it. The better of the two (under the evaluator) is returned. With the
+  cell model's posterior the search scores a schedule by its mean makespan over the model's speeds
+  and each agent in turn SEARCH_DRIFT slower (``SequenceSearch.cost``: a schedule at the edge of a
+  modelled stall pays for it), and the final choice among the candidates is by Monte Carlo mean.
 
 Dispatchability: the dispatcher starts each task as soon as its agent is free and its precedences
 are done. With fixed durations (baseline, not-neighbouring) a left shift never lengthens a schedule,
@@ -52,6 +55,7 @@ MODES = ("baseline", "synergy", "not-neighbouring")
 _SCALE = 1000  # fixed-point scale of the coupled-duration equation
 SELECTION_SAMPLES = 300  # Monte Carlo runs per candidate plan when a posterior chooses between them
 ALTERNATIVES = 12        # the search's best distinct schedules kept as candidates for that choice
+SEARCH_DRIFT = 0.1       # with a posterior the search scores a schedule also with each agent 10 % slower
 _STATUS = {cp_model.OPTIMAL: "OPTIMAL", cp_model.FEASIBLE: "FEASIBLE"}
 
 
@@ -508,6 +512,7 @@ def solve_goal(
         search = SequenceSearch(tasks, model, seed=seed)
         if model.posterior and samples:
             search.elite_size = ALTERNATIVES  # alternatives for the choice under the posterior (below)
+            search.drift = SEARCH_DRIFT       # and schedules with margins (search.cost)
         initial, seed_name = search.greedy_candidate(), "greedy"
         if status in _STATUS:  # the baseline plan is the usual seed; the greedy one if it came too late
             assignment, starts, ends = base.extract(solver)

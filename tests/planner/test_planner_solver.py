@@ -182,3 +182,34 @@ def test_solver_errors(toy, mosaic_goal):
         solve_goal(goal, model, "baseline", time_limit=0)
     with pytest.raises(PlanningError, match="no expected duration"):
         solve_goal(mosaic_goal, model, "baseline", time_limit=1)
+
+
+def test_with_drift_the_search_keeps_a_margin_before_a_cliff():
+    # The robot's a (4 s, in its second phase from 2 s) stalls (s = 20) while the human's b is in its
+    # second phase (from 0.1 s into it); the robot has d (4 s) to do too, the human c before b. The
+    # point model's best schedule runs a first and b right after c, so b starts exactly as a ends: at
+    # the edge of the stall, and a robot 10 % slower runs into it. Scored with drift, the search has b
+    # wait for a (a precedence the dispatcher keeps whatever the timing); without, that wait gains
+    # nothing and is pruned.
+    from services.planner.problem import prepare_tasks
+    from services.planner.search import SequenceSearch
+
+    props = toy_properties(("a", "pick", [ROBOT]), ("d", "pick", [ROBOT]), ("c", "pick", [HUMAN]),
+                           ("b", "pick", [HUMAN]))
+    model = toy_model({(ROBOT, "a"): 4.0, (ROBOT, "d"): 4.0, (HUMAN, "c"): 4.0, (HUMAN, "b"): 4.0},
+                      {(ROBOT, "a", HUMAN, "b"): 4.47})
+    model.phase_split = {(ROBOT, "a"): 2.0, (ROBOT, "d"): 2.0, (HUMAN, "b"): 0.1, (HUMAN, "c"): 2.0}
+    model.phases = {(ROBOT, "a", HUMAN, "b"): (1.0, 1.0, 1.0, 20.0)}
+    goal = goal_from_dict({"tasks": [{"id": n, "name": n} for n in "adc"] +
+                           [{"id": "b", "name": "b", "precedence": ["c"]}]}, props)
+    tasks = prepare_tasks(goal, model)
+    chosen = {}
+    for drift in (0.0, 0.1):
+        search = SequenceSearch(tasks, model, seed=0)
+        search.drift = drift
+        best, _ = search.run(search.greedy_candidate(), time_limit=5.0, max_evaluations=2000)
+        chosen[drift] = (search.decode(best), search.decode(best, [1.1 if a == ROBOT else 1.0 for a in search.agents]))
+    (point, point_slow), (margin, margin_slow) = chosen[0.0], chosen[0.1]
+    assert point.makespan == pytest.approx(8.0) and margin.makespan == pytest.approx(8.0)
+    assert "a" not in point.precedence["b"] and point_slow.makespan > 12.0   # a stalls beside b
+    assert "a" in margin.precedence["b"] and margin_slow.makespan == pytest.approx(8.8)
