@@ -74,18 +74,24 @@ def _residuals(values: Any, agent: str, name: str) -> np.ndarray | None:
     return q
 
 
-def _shares(values: list[Any], agent: str, name: str) -> np.ndarray | None:
-    """The synergies' phases_outlier_share, (columns, 4) probabilities; None when any is missing (an
-    older document: the task's outlier_share stands for all contexts)."""
-    if any(v is None for v in values):
-        return None
+def _offset_shares(offsets: Any, values: list[Any], agent: str, name: str
+                   ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """The document's outlier_offsets and its synergies' outlier_share_by_offset, (columns, offsets)
+    probabilities; (None, None) when either is missing (an older document: the task's outlier_share
+    stands for all contexts)."""
+    if not offsets or any(v is None for v in values):
+        return None, None
     try:
-        shares = np.array(values, dtype=float).reshape(len(values), 4)
+        grid = np.asarray(offsets, dtype=float)
+        shares = np.array(values, dtype=float).reshape(len(values), grid.size)
     except (TypeError, ValueError):
-        raise PlanningError(f"cell model ({agent}, {name}): phases_outlier_share must be four numbers") from None
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_share_by_offset must hold one number per "
+                            "outlier_offsets") from None
+    if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_offsets must be increasing numbers")
     if not np.all((shares >= 0) & (shares <= 1)):
-        raise PlanningError(f"cell model ({agent}, {name}): phases_outlier_share must be probabilities in [0, 1]")
-    return shares
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_share_by_offset must be probabilities in [0, 1]")
+    return grid, shares
 
 
 @dataclass
@@ -103,19 +109,23 @@ class TaskPosterior:
     outlier_share: float = 0.0
     outlier_scale: float = 1.0
     outlier_residuals: np.ndarray | None = None
-    phase_outlier_share: np.ndarray | None = None   # (columns, 4): the share in each phase pair beside that task
-    alone_outlier_share: float | None = None        # while the others are idle
+    outlier_offsets: np.ndarray | None = None         # s: the other task's start minus this one's
+    offset_outlier_share: np.ndarray | None = None    # (columns, offsets): the share beside that task there
+    alone_outlier_share: float | None = None          # while the others are idle
 
-    def gross_probability(self, beside: np.ndarray, unknown: float = 0.0) -> float:
-        """Probability that an execution is a gross one, given the fractions of its time in each phase
-        pair beside each column's task (`beside`, (columns, 4)) and beside tasks the model has no column
-        for (`unknown`, counted at outlier_share); the rest of its time is alone."""
-        if self.phase_outlier_share is None:
+    def gross_probability(self, beside: list[tuple[int, float, float]], unknown: float = 0.0) -> float:
+        """Probability that an execution is a gross one, given what runs beside it: (column, offset of
+        that task's start from this one's, fraction of this one's time they overlap) per concurrent
+        task the model has a column for, and the fraction beside tasks it has none for (`unknown`,
+        counted at outlier_share); the rest of its time is alone."""
+        if self.offset_outlier_share is None:
             return self.outlier_share
         share_alone = self.outlier_share if self.alone_outlier_share is None else self.alone_outlier_share
-        alone = max(0.0, 1.0 - float(beside.sum()) - unknown)
-        p = float((beside * self.phase_outlier_share).sum()) + unknown * self.outlier_share + alone * share_alone
-        return min(1.0, p)
+        p = unknown * self.outlier_share
+        for col, offset, fraction in beside:
+            p += fraction * float(np.interp(offset, self.outlier_offsets, self.offset_outlier_share[col]))
+        alone = max(0.0, 1.0 - sum(f for _, _, f in beside) - unknown)
+        return min(1.0, p + alone * share_alone)
 
 
 @dataclass
@@ -234,9 +244,10 @@ class CellModel:
                     outlier_share=float(doc.get("outlier_share") or 0.0),
                     outlier_scale=float(doc.get("outlier_scale") or 1.0),
                     outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name),
-                    phase_outlier_share=_shares([s.get("phases_outlier_share") for s in syn], agent, name)
-                    if with_phases else None,
                     alone_outlier_share=_number(doc.get("outlier_share_alone")))
+                post_of = posterior[(agent, name)]
+                post_of.outlier_offsets, post_of.offset_outlier_share = _offset_shares(
+                    doc.get("outlier_offsets"), [s.get("outlier_share_by_offset") for s in syn], agent, name)
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

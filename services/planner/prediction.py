@@ -13,11 +13,13 @@ part of what the cell does, so each execution is a gross one with some probabili
 plus a residual drawn from the fit's own gross executions' (`outlier_residuals`, their quantiles).
 Leaving them out predicted the simulated cell's synergy plan 14 % short (bench/bench_plan_prediction.py
 on a stack's learning results: 69.2 s predicted, 80.6 s executed; with them 75.5 s). The probability
-is the plan's own: the fit's share of gross executions in each phase pair beside each task and alone
-(`phases_outlier_share`, `outlier_share_alone`), weighted by the time the point run spends in each
-(one ε for every context drew the stops of the learning plans' risky pairings into plans without
-them: on a stack's learning results, seed 1, a baseline plan's predicted std was 7.45 s against
-2.60 s executed, 2.7 s without gross draws). `gross_share` says how
+is the plan's own: the fit's share of gross executions beside each task by the offset between the
+two starts, and alone (`outlier_share_by_offset`, `outlier_share_alone`), read at the point run's
+offsets and weighted by its overlaps. One ε for every context drew the stops of the learning plans'
+risky pairings into plans without them (on a stack's learning results, seed 1, a baseline plan's
+predicted std was 7.45 s against 2.60 s executed, 2.7 s without gross draws), and so did shares by
+phase pair: a stop is a cliff in the offset (sim seed 3: the synergy plan predicted 73.9 s against
+68.5 s executed). `gross_share` says how
 likely a run has at least one: 1 - Π_k (1 - p_k).
 Without a posterior (paper values) only the point prediction exists.
 
@@ -25,7 +27,6 @@ Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,42 +63,29 @@ def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
     return v * np.sqrt(np.maximum(w, 0.0))
 
 
-def _phase_overlaps(s_k: float, e_k: float, cut_k: float, s_m: float, e_m: float, cut_m: float) -> np.ndarray:
-    """Time two executions overlap in each phase pair [before/before, before/after, after/before,
-    after/after] (the first's phase, the other's), given where each enters its second phase."""
-    a, b = max(s_k, s_m), min(e_k, e_m)
-    out = np.zeros(4)
-    if b <= a:
-        return out
-    edges = sorted([a, b, *(c for c in (cut_k, cut_m) if a < c < b)])
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        mid = 0.5 * (lo + hi)
-        out[2 * int(mid >= cut_k) + int(mid >= cut_m)] += hi - lo
-    return out
-
-
 def _gross_probabilities(plan: Plan, task_keys: list[tuple[str, str]], task_post: list[TaskPosterior | None],
-                         split: list[float], start: list[float], end: list[float]) -> np.ndarray:
-    """Per plan task: the probability its execution is a gross one, from the model's gross shares by
-    phase pair beside each task, weighted by the plan's own overlaps (the point run's); 0 for a task
-    the fit saw no gross execution of (there is nothing to draw its residual from)."""
+                         start: list[float], end: list[float]) -> np.ndarray:
+    """Per plan task: the probability its execution is a gross one, from the model's gross shares
+    beside each task by the offset between their starts, at the plan's own offsets and overlaps (the
+    point run's); 0 for a task the fit saw no gross execution of (there is nothing to draw its
+    residual from)."""
     agents = [t.agent for t in plan.tasks]
     out = np.zeros(len(plan.tasks))
     for k, post in enumerate(task_post):
         if post is None or post.outlier_residuals is None:
             continue
         col_of = {c: i for i, c in enumerate(post.columns)}
-        beside, unknown = np.zeros((len(post.columns), 4)), 0.0
+        beside, unknown = [], 0.0
         length = max(end[k] - start[k], 1e-9)
         for m in range(len(plan.tasks)):
-            if agents[m] == agents[k] or end[m] <= start[k] or start[m] >= end[k]:
+            overlap = min(end[k], end[m]) - max(start[k], start[m])
+            if agents[m] == agents[k] or overlap <= 0:
                 continue
-            cells = _phase_overlaps(start[k], end[k], start[k] + split[k], start[m], end[m], start[m] + split[m])
             c = col_of.get(task_keys[m])
             if c is None:
-                unknown += cells.sum() / length
+                unknown += overlap / length
             else:
-                beside[c] += cells / length
+                beside.append((c, start[m] - start[k], overlap / length))
         out[k] = post.gross_probability(beside, unknown)
     return out
 
@@ -147,8 +135,7 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     omega = np.array([p.loss_cv if p else 0.0 for p in task_post])
     noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
     extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
-    task_split = [math.inf if node_split is None else node_split[u] for u in prep.node]
-    share = _gross_probabilities(plan, [keys[u] for u in prep.node], task_post, task_split, start0, end0)
+    share = _gross_probabilities(plan, [keys[u] for u in prep.node], task_post, start0, end0)
     gross = 1.0 - float(np.prod(1.0 - share))
     is_gross = rng.random((samples, n_tasks))[:, by_id] < share
     level_drawn = rng.random((samples, n_tasks))[:, by_id]

@@ -39,8 +39,8 @@ task that is never seen alone; with the loss held at a first fit's, refits did n
 The wide part keeps the fit robust, but its executions are part of what the cell does: the rows more
 likely in it leave the quantiles of their residuals W_e - W_i (`outlier_residuals`), which the
 planner's prediction draws a gross execution from (the wide Gaussian is symmetric, its mean 0: it
-says how unusual, not how much longer), and the share of them in each phase pair beside each task
-and alone (`gross_shares`), which say how likely a plan's own pairings meet one. In the simulated
+says how unusual, not how much longer), and the share of them beside each task by the offset between
+the two starts, and alone (`gross_shares`), which say how likely a plan's own pairings meet one. In the simulated
 cell the fit puts 2-26 % of the robot's executions there, among them protective stops that the two
 phases cannot place.
 
@@ -105,6 +105,8 @@ N_SCALARS = 5                               # per task besides θ: log W, log σ
 COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
 COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
 GROSS_PRIOR_ROWS = 5.0                      # rows' worth of the task's ε each context's gross share starts from
+OUTLIER_OFFSETS = np.arange(-12.0, 12.01, 0.5)  # s, the other task's start minus this one's: where gross shares are kept
+OUTLIER_BANDWIDTH = 0.5                     # s: the kernel that spreads a pair's weight over those offsets
 RESIDUAL_QUANTILES = np.linspace(0.0, 1.0, 21)  # of the outliers' residuals, stored for the planner's prediction
 
 TaskKey = tuple[str, str]
@@ -125,8 +127,8 @@ class TaskFit:
     split_fraction: float            # the same as a fraction of its durations' first quartile (select_splits)
     outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
     # of the wide part's rows' W_e - W; empty when no row is more likely there
-    phase_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros((0, PHASES)))  # (p, 4): gross_shares
-    alone_outlier_share: float = 0.0                                                # while the others are idle
+    offset_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros((0, OUTLIER_OFFSETS.size)))  # gross_shares
+    alone_outlier_share: float = 0.0                 # the same while the others are idle
 
     @property
     def q(self) -> int:
@@ -586,7 +588,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         fraction = select_splits(table, codes, quartile, seed)
     split = fraction * quartile
     by_task = _designs(table, pairs, split)
-    columns, designs, medians, starts = [], [], [], []
+    columns, column_codes, designs, medians, starts = [], [], [], [], []
     for t in codes:
         rows = np.flatnonzero(ok & (table.task == t))
         dur = table.t_end[rows] - table.t_start[rows]
@@ -594,6 +596,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         cols = [table.task_key(c) for c in col_codes]
         prev = warm.get(table.task_key(t))
         columns.append(cols)
+        column_codes.append(col_codes)
         designs.append(design)
         medians.append(float(np.quantile(dur, NOMINAL_QUANTILE)))
         starts.append(prev.x if prev is not None and prev.columns == cols else None)
@@ -632,28 +635,40 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
                       cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
                       outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
                       outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
-        fit.phase_outlier_share, fit.alone_outlier_share = gross_shares(designs[t], 1.0 - narrow[rows],
-                                                                        fit.outlier_share)
+        fit.offset_outlier_share, fit.alone_outlier_share = gross_shares(
+            table, pairs, designs[t], column_codes[t], 1.0 - narrow[rows], fit.outlier_share)
         out[code] = fit
     return out
 
 
-def gross_shares(design: _Design, wide: np.ndarray, share: float) -> tuple[np.ndarray, float]:
-    """Where the gross executions happen: per phase pair of each column (p, 4) the share of the wide
-    part among the rows' time in it (each row weighted by the fraction of its time there), and the
-    same for the time the others were idle, each shrunk to the task's share ε by GROSS_PRIOR_ROWS
-    rows. In the simulated cell a protective stop happens beside a few tasks only, in some phases
-    (the robot's place_orange when the human reaches for a blue cube as it arrives), so one ε for all
-    contexts predicted stops in plans that never meet them; the planner's prediction weights these
-    by a plan's own overlaps."""
-    dur = np.maximum(design.idle + np.bincount(design.seg_row, weights=design.seg_len, minlength=design.n), 1e-9)
-    cells = design.incidence.shape[1]
-    inc = design.incidence.tocoo()
-    beside = np.zeros((design.n, cells))
-    np.add.at(beside, (design.seg_row[inc.row], inc.col), design.seg_len[inc.row])
-    weights = np.column_stack([beside, design.idle]) / dur[:, None]
-    shares = (wide @ weights + GROSS_PRIOR_ROWS * share) / (weights.sum(axis=0) + GROSS_PRIOR_ROWS)
-    return shares[:cells].reshape(-1, PHASES), float(shares[cells])
+def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_codes: list[int],
+                 wide: np.ndarray, share: float) -> tuple[np.ndarray, float]:
+    """Where the gross executions happen: per column and offset (p, OUTLIER_OFFSETS) the share of the
+    wide part among the rows beside an execution of that task which started that long after theirs
+    (each pair weighted by the fraction of the row's time it overlaps, spread over the offsets by a
+    Gaussian kernel of OUTLIER_BANDWIDTH), and the same for the rows' time while the others were idle;
+    each shrunk to the task's share ε by GROSS_PRIOR_ROWS rows. In the simulated cell a protective
+    stop is a cliff in the two tasks' offset: the robot's pick_orange stopped in 3 of 4 executions
+    whose human pick_blue began 2-4 s earlier, in none of 15 that began together (50 random plans,
+    seed 3); the phase pairs could not tell those apart, and the prediction drew stops into plans
+    that kept clear of them. The planner's prediction reads these at a plan's own offsets."""
+    p, grid = len(col_codes), OUTLIER_OFFSETS
+    dur = np.maximum(table.duration[design.rows], 1e-9)
+    position = np.full(len(table), -1)
+    position[design.rows] = np.arange(design.n)
+    column = np.full(len(table.task_name), -1)
+    column[np.asarray(col_codes, dtype=int)] = np.arange(p)
+    main, other, overlap = pairs.ordered()
+    sel = (position[main] >= 0) & (column[table.task[other]] >= 0)
+    row, col = position[main[sel]], column[table.task[other[sel]]]
+    offset = table.t_start[other[sel]] - table.t_start[main[sel]]
+    kernel = np.exp(-0.5 * ((offset[:, None] - grid) / OUTLIER_BANDWIDTH) ** 2) * (overlap[sel] / dur[row])[:, None]
+    hits, weight = np.zeros((p, grid.size)), np.zeros((p, grid.size))
+    np.add.at(hits, col, kernel * wide[row, None])
+    np.add.at(weight, col, kernel)
+    idle = design.idle / dur
+    alone = (wide @ idle + GROSS_PRIOR_ROWS * share) / (idle.sum() + GROSS_PRIOR_ROWS)
+    return (hits + GROSS_PRIOR_ROWS * share) / (weight + GROSS_PRIOR_ROWS), float(alone)
 
 
 def _num(x: float | None) -> float | None:
@@ -675,7 +690,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
-                       outlier_share_alone=None,
+                       outlier_share_alone=None, outlier_offsets=[],
                        outlier_scale=None, outlier_residuals=[], rows=0, outliers=0, phase_split=None, synergies=[],
                        posterior=None)
             docs.append(doc)
@@ -688,11 +703,11 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
-                        "phases_outlier_share": [float(v) for v in tf.phase_outlier_share[k]],
+                        "outlier_share_by_offset": [float(v) for v in tf.offset_outlier_share[k]],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
-                   outlier_share_alone=tf.alone_outlier_share,
+                   outlier_share_alone=tf.alone_outlier_share, outlier_offsets=[float(v) for v in OUTLIER_OFFSETS],
                    outlier_residuals=[float(v) for v in tf.outlier_residuals],
                    rows=tf.rows,
                    outliers=tf.outliers, phase_split=tf.split, synergies=syn,

@@ -53,7 +53,8 @@ def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
     risky, safe = cell.tasks(human)
     post = model.posterior[(robot, x)]
     shares = {risky: 0.8, safe: 0.0}
-    post.phase_outlier_share = np.array([[shares.get(name, 0.0)] * 4 for _, name in post.columns])
+    post.outlier_offsets = np.array([-30.0, 30.0])
+    post.offset_outlier_share = np.array([[shares.get(name, 0.0)] * 2 for _, name in post.columns])
     post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
     for (agent, name), other in model.posterior.items():
         if (agent, name) != (robot, x):
@@ -66,3 +67,29 @@ def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
     assert predicted[safe].gross_share == 0.0
     assert predicted[risky].gross_share == pytest.approx(0.8)
     assert predicted[risky].mean > predicted[safe].mean + 0.5 * 20.0 * 0.8
+
+
+def test_the_gross_probability_follows_the_offset_between_the_starts(fitted):
+    # a protective stop as the simulated cell makes them: only when the two tasks start together
+    # (within 0.5 s); the same pairing started later is predicted clear of it
+    cell, result = fitted
+    model = CellModel.from_cell_model(result.cell_model, result.task_durations)
+    robot, human = cell.agents
+    x = cell.tasks(robot)[0]
+    risky, safe = cell.tasks(human)
+    post = model.posterior[(robot, x)]
+    post.outlier_offsets = np.arange(-20.0, 20.01, 0.25)
+    post.offset_outlier_share = np.array([np.where(abs(post.outlier_offsets) <= 0.5, 0.8 * (name == risky), 0.0)
+                                          for _, name in post.columns])
+    post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
+    for key, other in model.posterior.items():
+        if key != (robot, x):
+            other.outlier_residuals = None
+    predicted = {}
+    for humans in ([risky], [safe, risky]):   # together, or the risky task after another one
+        plan = Plan(tasks=[PlannedTask(id="x", name=x, agent=robot)] + [
+            PlannedTask(id=f"h{k}", name=n, agent=human, precedence=(f"h{k - 1}",) if k else ())
+            for k, n in enumerate(humans)])
+        predicted[len(humans)] = predict(plan, model, samples=500, seed=5)
+    assert predicted[1].gross_share > 0.3
+    assert predicted[2].gross_share == 0.0
