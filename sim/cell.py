@@ -233,6 +233,17 @@ class Cell:
                 )
             a.status = STATUS_IDLE
 
+    def await_decision(self, agent: str) -> None:
+        """An idle agent becomes undetermined again, so time holds until it gets a task or is declared
+        idle anew. For a driver that learns asynchronously what a task's end released: an agent idle
+        only until another agent's task ends must not watch the cell run on while its next task is
+        on the way (at hundreds of times real time a message's milliseconds are seconds of cell)."""
+        with self._lock:
+            self._check_open()
+            a = self._agent(agent)
+            if a.status == STATUS_IDLE:
+                a.status = STATUS_UNDETERMINED
+
     def start_task(self, agent: str, task_name: str, duration: float | None = None) -> TaskHandle:
         """Start `task_name` for `agent` now. The cube or release slot is the free one nearest to
         the agent's hand/TCP. `duration` is only for the `wait` task (seconds to stand still).

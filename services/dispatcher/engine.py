@@ -353,6 +353,8 @@ class Dispatcher:
         are. `finished`: the task whose end led here; its event goes out after the requests it
         released (the cell waits for those, observers can wait) and before the run's own end."""
         if run.status == "running":
+            if finished is not None:
+                run.idle_told.clear()   # a simulated cell holds a waiting agent at every task's end until told again
             self._dispatch_ready(run)
         if finished is not None:
             self._event(run, "task_finished", finished)

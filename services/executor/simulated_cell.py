@@ -3,7 +3,10 @@ simulated human on sim/<human>/… (the HMI forwards human tasks there in simula
 
 Time must not leak: the simulation advances only while it knows what every agent does. When
 an agent's task ends it is undetermined until its next goal arrives or the dispatcher says it
-is idle (agent/<agent>/idle); messaging and dispatch latency therefore cost no simulated time.
+is idle (agent/<agent>/idle); an agent idle while it waits for another agent's task is undetermined
+again whenever a task ends (the dispatcher says anew whether it still waits), so the task that end
+releases is not late by the messages' latency; messaging and dispatch latency therefore cost no
+simulated time.
 One thread owns the pybullet world; bus handlers only post commands to it.
 """
 from __future__ import annotations
@@ -45,6 +48,7 @@ class SimulatedCell(Executor):
         self.running: dict[str, Job] = {}       # agent -> the job the cell is working on (simulation thread)
         self.recipe: str | None = None
         self.undetermined_since: dict[str, float] = {}
+        self.waiting: set[str] = set()          # agents idle until another agent's task ends (dispatcher's word)
         self._bus = bus
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="simulation", daemon=True)
@@ -136,6 +140,8 @@ class SimulatedCell(Executor):
             elif kind == "idle":
                 if self.cell.status(agent) == "undetermined" and self._executor_of(agent).current(agent) is None:
                     self.cell.set_idle(agent)
+                    if msg.get("reason") == "waiting":
+                        self.waiting.add(agent)
         except Exception:
             log.exception("simulation command failed", extra={"kind": kind, "agent": agent})
 
@@ -182,6 +188,10 @@ class SimulatedCell(Executor):
                 self._stop.wait(ahead)
         else:
             events = self.cell.advance_until_event()
+        for agent in self.waiting if events else ():
+            self.cell.await_decision(agent)   # that end may have released its next task (module docstring)
+        if events:
+            self.waiting.clear()
         for ev in events:
             job = self.running.pop(ev.agent, None)
             if job is not None:

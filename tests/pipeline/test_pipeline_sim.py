@@ -73,3 +73,34 @@ def test_a_second_plan_resets_the_cell(simcell):
         submit(bus, mosaic_plan(recipe))
         assert events.wait_for(recipe, timeout=120)["event"] == "finished"
     assert store.count("task_results", {"recipe": "sim-b", "outcome": 1}) == 24
+
+
+def test_a_task_that_waits_for_the_other_agent_starts_when_that_task_ends(simcell):
+    # The human waits for the robot twice: from the start, and after its first cube. Each task must
+    # start in sim time exactly when the last of its predecessors (its own agent's previous task
+    # and the task it waits for) ended: the goal the robot's end releases travels dispatcher ->
+    # HMI -> simulated human while the robot's next goal goes straight to the cell, and the cell,
+    # hundreds of times faster than real time, must not run on meanwhile (it did: 5.7 s late).
+    bus, store, events = simcell
+    robot, human = "ur5_on_guide", "human_right_arm"
+    plan = {"recipe": "sim-waits", "tasks": [
+        {"id": "r1", "name": "pick_orange_box", "agent": robot, "precedence": []},
+        {"id": "r2", "name": "place_orange_box", "agent": robot, "precedence": ["r1"]},
+        {"id": "r3", "name": "pick_orange_box", "agent": robot, "precedence": []},
+        {"id": "r4", "name": "place_orange_box", "agent": robot, "precedence": ["r3"]},
+        {"id": "h1", "name": "pick_white_box", "agent": human, "precedence": ["r1"]},
+        {"id": "h2", "name": "place_white_box", "agent": human, "precedence": ["h1"]},
+        {"id": "h3", "name": "pick_white_box", "agent": human, "precedence": ["r3"]},
+        {"id": "h4", "name": "place_white_box", "agent": human, "precedence": ["h3"]},
+    ]}
+    submit(bus, plan)
+    assert events.wait_for("sim-waits", timeout=120)["event"] == "finished"
+    by_id = {d["task_id"]: d for d in check_results(store, plan)}
+    t0 = min(d["t_start"] for d in by_id.values())
+    for agent in (robot, human):
+        mine = [t for t in plan["tasks"] if t["agent"] == agent]
+        for k, t in enumerate(mine):
+            ends = [by_id[p]["t_end"] for p in t["precedence"]] + ([by_id[mine[k - 1]["id"]]["t_end"]] if k else [t0])
+            assert by_id[t["id"]]["t_start"] == pytest.approx(max(ends), abs=1e-6), t["id"]
+    # the human did wait: its first task began when the robot's first ended, not at the start
+    assert by_id["h1"]["t_start"] == pytest.approx(by_id["r1"]["t_end"], abs=1e-6) and by_id["h1"]["t_start"] > t0 + 2
