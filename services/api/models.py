@@ -301,7 +301,7 @@ class SolveRequest(Closed):
     seed: Optional[int] = Field(None, ge=0, le=2147483647)
     replan: bool = Field(True, description="false: the planner service does not re-plan runs of this plan")
     model: Literal["cell_model", "paper"] = Field(
-        "paper", description="cell_model: the statistics' cell model (the plan gets a predicted mean and 90 % "
+        "cell_model", description="cell_model: the statistics' cell model (the plan gets a predicted mean and 90 % "
                              "interval); paper: task_durations and task_synergies as the authors compute them")
     explore: Optional[Number] = Field(None, ge=0, le=1, description=(
         "exploration for the cell model: the most informative plan near the planned one whose predicted makespan "

@@ -471,7 +471,7 @@ def goal_name(path: Path) -> str:
 
 def run_comparison(cfg: RuntimeConfig, bus: Bus, store: st.Store, runs: int, time_limit: float, console: Console,
                    goal_text: str, replan: bool = False, seed: int = 0, plan_timeout: float = 300.0,
-                   goal: str = "mosaic-24", model: str = "paper", stop=None) -> Comparison:
+                   goal: str = "mosaic-24", model: str = "cell_model", stop=None) -> Comparison:
     """Plan the goal in both modes with the planner service, then run the two plans alternately."""
     plans = {}
     for mode in COMPARE_MODES:

@@ -388,8 +388,8 @@ def experiment_compare(
     replan: bool = typer.Option(False, "--replan/--no-replan", help="let the planner re-plan the runs online"),
     out: Path = typer.Option(Path("out/compare"), help="folder for comparison.md/.json and plan_comparison.png"),
     docs: bool = typer.Option(True, "--docs/--no-docs", help="also write the chart to docs/plan_comparison.png"),
-    model: str = typer.Option("paper", help="what the planner plans with: cell_model (predicted mean and "
-                                            "90 % interval) or paper (the authors' durations and synergies)"),
+    model: str = typer.Option("cell_model", help="what the planner plans with: cell_model (predicted mean "
+                                                 "and 90 % interval) or paper (the authors' durations and synergies)"),
 ) -> None:
     """Baseline against synergy plans of a goal, each executed RUNS times (alternately) in the simulated cell."""
     from services.planner.errors import PlanningError

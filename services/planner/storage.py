@@ -18,12 +18,11 @@ def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskP
 
 
 MODEL_SOURCES = ("cell_model", "paper")
-# What plans are made with unless a request says: the paper's values still. With the cell model
-# the synergy plan predicted 15 % short and executed 0.864 of the baseline in the simulated
-# cell, against 0.790 with the paper's (hrc experiment compare --runs 30): its robust likelihood
-# takes the protective stops a plan's own timing causes for outliers, and the prediction drops
-# them. It becomes the default once it predicts the cell (issue 13).
-DEFAULT_MODEL = "paper"
+# What plans are made with unless a request says: the cell model, since it predicts the simulated
+# cell (hrc experiment compare --runs 30 on a fresh stack: baseline -0.6 %, synergy -0.5 % on
+# mosaic-24; -1.6 %, +0.0 % on mosaic36). The paper's values, the authors' computation, stay
+# selectable; read with the planner's rate law they are an approximation (statistics README).
+DEFAULT_MODEL = "cell_model"
 
 
 def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_MODEL) -> CellModel:

@@ -26,8 +26,8 @@ def test_solve_query_reads_the_model_from_the_store(stack):
     fallback = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "cell_model"})
     assert any("no cell model" in w for w in fallback["planner"]["warnings"])
     assert fallback["planner"]["model"] == {"source": "paper"} and "prediction" not in fallback["planner"]
-    default = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})  # the paper's, by default
-    assert default["planner"]["model"] == {"source": "paper"} and "warnings" not in default["planner"]
+    default = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1})  # the cell model, by default
+    assert default["planner"]["model"] == {"source": "paper"} and "no cell model" in " ".join(default["planner"]["warnings"])
     base = stack.solve({"goal": text, "mode": "baseline", "time_limit": 1, "model": "paper"})
     schemas.validate("plan", base)
     assert len(base["tasks"]) == 24 and base["plan_id"].startswith("p-")
