@@ -43,27 +43,39 @@ def test_outlier_residuals_must_be_increasing_quantiles(fitted):
         CellModel.from_cell_model(docs, result.task_durations)
 
 
-def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
-    # a protective stop happens beside one task of the other agent only: a plan that runs the task
-    # beside that one is predicted to meet it, a plan that runs it beside the other is not
+def _stop_beside_one_task(fitted, offsets: np.ndarray, share_at: np.ndarray):
+    """The model with gross executions (20 s longer) for the robot's first task x only, beside the
+    human's first task ("risky") at share_at (per offset), never beside the other ("safe")."""
     cell, result = fitted
     model = CellModel.from_cell_model(result.cell_model, result.task_durations)
     robot, human = cell.agents
     x = cell.tasks(robot)[0]
     risky, safe = cell.tasks(human)
     post = model.posterior[(robot, x)]
-    shares = {risky: 0.8, safe: 0.0}
-    post.outlier_offsets = np.array([-30.0, 30.0])
-    post.offset_outlier_share = np.array([[shares.get(name, 0.0)] * 2 for _, name in post.columns])
+    post.outlier_offsets = offsets
+    post.offset_outlier_share = np.array([share_at if name == risky else np.zeros_like(offsets)
+                                          for _, name in post.columns])
     post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
-    for (agent, name), other in model.posterior.items():
-        if (agent, name) != (robot, x):
+    for key, other in model.posterior.items():
+        if key != (robot, x):
             other.outlier_residuals = None   # only x's gross executions
-    predicted = {}
-    for beside in (risky, safe):   # the human's three executions last longer than x: x runs beside them throughout
-        plan = Plan(tasks=[PlannedTask(id="x", name=x, agent=robot)] + [
-            PlannedTask(id=f"h{k}", name=beside, agent=human, precedence=(f"h{k - 1}",) if k else ()) for k in range(3)])
-        predicted[beside] = predict(plan, model, samples=2000, seed=5)
+    return model, robot, human, x, risky, safe
+
+
+def _beside(robot: str, x: str, human: str, humans: list[str]) -> Plan:
+    """x alone for the robot; the human's tasks in a row from the same start."""
+    return Plan(tasks=[PlannedTask(id="x", name=x, agent=robot)] + [
+        PlannedTask(id=f"h{k}", name=n, agent=human, precedence=(f"h{k - 1}",) if k else ())
+        for k, n in enumerate(humans)])
+
+
+def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
+    # a protective stop happens beside one task of the other agent only: a plan that runs the task
+    # beside that one is predicted to meet it, a plan that runs it beside the other is not
+    model, robot, human, x, risky, safe = _stop_beside_one_task(fitted, np.array([-30.0, 30.0]), np.full(2, 0.8))
+    # the human's three executions last longer than x: x runs beside them throughout
+    predicted = {beside: predict(_beside(robot, x, human, [beside] * 3), model, samples=2000, seed=5)
+                 for beside in (risky, safe)}
     assert predicted[safe].gross_share == 0.0
     assert predicted[risky].gross_share == pytest.approx(0.8)
     assert predicted[risky].mean > predicted[safe].mean + 0.5 * 20.0 * 0.8
@@ -72,24 +84,9 @@ def test_the_gross_probability_follows_the_plan_s_own_pairs(fitted):
 def test_the_gross_probability_follows_the_offset_between_the_starts(fitted):
     # a protective stop as the simulated cell makes them: only when the two tasks start together
     # (within 0.5 s); the same pairing started later is predicted clear of it
-    cell, result = fitted
-    model = CellModel.from_cell_model(result.cell_model, result.task_durations)
-    robot, human = cell.agents
-    x = cell.tasks(robot)[0]
-    risky, safe = cell.tasks(human)
-    post = model.posterior[(robot, x)]
-    post.outlier_offsets = np.arange(-20.0, 20.01, 0.25)
-    post.offset_outlier_share = np.array([np.where(abs(post.outlier_offsets) <= 0.5, 0.8 * (name == risky), 0.0)
-                                          for _, name in post.columns])
-    post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
-    for key, other in model.posterior.items():
-        if key != (robot, x):
-            other.outlier_residuals = None
-    predicted = {}
-    for humans in ([risky], [safe, risky]):   # together, or the risky task after another one
-        plan = Plan(tasks=[PlannedTask(id="x", name=x, agent=robot)] + [
-            PlannedTask(id=f"h{k}", name=n, agent=human, precedence=(f"h{k - 1}",) if k else ())
-            for k, n in enumerate(humans)])
-        predicted[len(humans)] = predict(plan, model, samples=500, seed=5)
-    assert predicted[1].gross_share > 0.3
-    assert predicted[2].gross_share == 0.0
+    offsets = np.arange(-20.0, 20.01, 0.25)
+    model, robot, human, x, risky, safe = _stop_beside_one_task(fitted, offsets, np.where(abs(offsets) <= 0.5, 0.8, 0.0))
+    together = predict(_beside(robot, x, human, [risky]), model, samples=500, seed=5)
+    later = predict(_beside(robot, x, human, [safe, risky]), model, samples=500, seed=5)
+    assert together.gross_share > 0.3
+    assert later.gross_share == 0.0
