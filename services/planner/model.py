@@ -110,7 +110,7 @@ class TaskPosterior:
     outlier_scale: float = 1.0
     outlier_residuals: np.ndarray | None = None
     outlier_offsets: np.ndarray | None = None         # s: the other task's start minus this one's
-    offset_outlier_share: np.ndarray | None = None    # (columns, offsets): the share beside that task there
+    outlier_share_by_offset: np.ndarray | None = None    # (columns, offsets): the share beside that task there
     alone_outlier_share: float | None = None          # while the others are idle
 
     def gross_probability(self, beside: list[tuple[int, float, float]], unknown: float = 0.0) -> float:
@@ -118,12 +118,12 @@ class TaskPosterior:
         that task's start from this one's, fraction of this one's time they overlap) per concurrent
         task the model has a column for, and the fraction beside tasks it has none for (`unknown`,
         counted at outlier_share); the rest of its time is alone."""
-        if self.offset_outlier_share is None:
+        if self.outlier_share_by_offset is None:
             return self.outlier_share
         share_alone = self.outlier_share if self.alone_outlier_share is None else self.alone_outlier_share
         p = unknown * self.outlier_share
         for col, offset, fraction in beside:
-            p += fraction * float(np.interp(offset, self.outlier_offsets, self.offset_outlier_share[col]))
+            p += fraction * float(np.interp(offset, self.outlier_offsets, self.outlier_share_by_offset[col]))
         alone = max(0.0, 1.0 - sum(f for _, _, f in beside) - unknown)
         return min(1.0, p + alone * share_alone)
 
@@ -238,16 +238,16 @@ class CellModel:
                 if mean.shape != (per * len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
                     raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
                 cov = cov.reshape(mean.size, mean.size)
+                offsets, by_offset = _offset_shares(doc.get("outlier_offsets"),
+                                                    [s.get("outlier_share_by_offset") for s in syn], agent, name)
                 posterior[(agent, name)] = TaskPosterior(
                     columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
                     outlier_share=float(doc.get("outlier_share") or 0.0),
                     outlier_scale=float(doc.get("outlier_scale") or 1.0),
                     outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name),
+                    outlier_offsets=offsets, outlier_share_by_offset=by_offset,
                     alone_outlier_share=_number(doc.get("outlier_share_alone")))
-                post_of = posterior[(agent, name)]
-                post_of.outlier_offsets, post_of.offset_outlier_share = _offset_shares(
-                    doc.get("outlier_offsets"), [s.get("outlier_share_by_offset") for s in syn], agent, name)
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

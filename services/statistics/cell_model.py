@@ -127,7 +127,7 @@ class TaskFit:
     split_fraction: float            # the same as a fraction of its durations' first quartile (select_splits)
     outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
     # of the wide part's rows' W_e - W; empty when no row is more likely there
-    offset_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros((0, OUTLIER_OFFSETS.size)))  # gross_shares
+    outlier_share_by_offset: np.ndarray = field(default_factory=lambda: np.zeros((0, OUTLIER_OFFSETS.size)))  # gross_shares
     alone_outlier_share: float = 0.0                 # the same while the others are idle
 
     @property
@@ -635,7 +635,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
                       cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
                       outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
                       outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
-        fit.offset_outlier_share, fit.alone_outlier_share = gross_shares(
+        fit.outlier_share_by_offset, fit.alone_outlier_share = gross_shares(
             table, pairs, designs[t], column_codes[t], 1.0 - narrow[rows], fit.outlier_share)
         out[code] = fit
     return out
@@ -703,7 +703,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
-                        "outlier_share_by_offset": [float(v) for v in tf.offset_outlier_share[k]],
+                        "outlier_share_by_offset": [float(v) for v in tf.outlier_share_by_offset[k]],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,

@@ -43,6 +43,18 @@ def test_outlier_residuals_must_be_increasing_quantiles(fitted):
         CellModel.from_cell_model(docs, result.task_durations)
 
 
+def test_gross_shares_by_offset_must_match_their_offsets(fitted):
+    _, result = fitted
+    docs = [dict(d) for d in result.cell_model]
+    task = next(d for d in docs if d["synergies"])
+    task["outlier_offsets"] = task["outlier_offsets"][::-1]
+    with pytest.raises(PlanningError, match="outlier_offsets must be increasing"):
+        CellModel.from_cell_model(docs, result.task_durations)
+    task["outlier_offsets"] = [0.0, 1.0]   # fewer than the shares
+    with pytest.raises(PlanningError, match="one number per outlier_offsets"):
+        CellModel.from_cell_model(docs, result.task_durations)
+
+
 def _stop_beside_one_task(fitted, offsets: np.ndarray, share_at: np.ndarray):
     """The model with gross executions (20 s longer) for the robot's first task x only, beside the
     human's first task ("risky") at share_at (per offset), never beside the other ("safe")."""
@@ -53,7 +65,7 @@ def _stop_beside_one_task(fitted, offsets: np.ndarray, share_at: np.ndarray):
     risky, safe = cell.tasks(human)
     post = model.posterior[(robot, x)]
     post.outlier_offsets = offsets
-    post.offset_outlier_share = np.array([share_at if name == risky else np.zeros_like(offsets)
+    post.outlier_share_by_offset = np.array([share_at if name == risky else np.zeros_like(offsets)
                                           for _, name in post.columns])
     post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
     for key, other in model.posterior.items():
