@@ -35,6 +35,7 @@ class Component:
     env: dict[str, str] = field(default_factory=dict)
     infra: bool = False           # router/docstore: started first, checked by port
     port: tuple[str, int] | None = None
+    address_setting: str = ""     # the variable that sets that port (named when it is taken)
     nice: int = 0                 # CPU priority below the others' (it and its children)
 
 
@@ -70,13 +71,13 @@ def components(cfg: RuntimeConfig, with_router: bool = True, with_docstore: bool
         endpoint = router_endpoint(cfg)
         out.append(Component("router", [sys.executable, "-m", "services.hrc.main", "router"],
                              {**env, "HRC_ZENOH_LISTEN": endpoint}, infra=True,
-                             port=_host_port(endpoint, 7447)))
+                             port=_host_port(endpoint, 7447), address_setting="HRC_ZENOH_CONNECT"))
     if with_docstore:
         host, port = _host_port(cfg.mongo_url, 27017)
         out.append(Component("docstore", [str(DOCSTORE_BIN), "--listen", f"{host}:{port}",
                                           "--data-dir", str(Path(cfg.data_dir) / "docstore")],
                              {**env, "GOMAXPROCS": docstore_cores()}, infra=True, port=(host, port),
-                             nice=DOCSTORE_NICE))
+                             address_setting="HRC_MONGO_URL", nice=DOCSTORE_NICE))
     for name in services:
         for i, identity in enumerate(alive_names(cfg, (name,))):
             # Its own identity; an HRC_ZENOH_PASSWORD of the caller's is not inherited: each

@@ -111,6 +111,13 @@ class Supervisor:
         infra = [ch for ch in self.children if ch.component.infra]
         check(stop)
         for ch in infra:
+            # Taken already (another stack on this machine): ours could not listen and would restart
+            # forever, while the services talked to the other one's router and store.
+            host, port = ch.component.port
+            if port_open(host, port):
+                raise RuntimeError(f"{host}:{port}, the {ch.component.name}'s port, is already in use (another "
+                                   f"stack here?): choose a free one with {ch.component.address_setting or 'its setting'}")
+        for ch in infra:
             self._spawn(ch)
         deadline = time.monotonic() + infra_timeout
         for ch in infra:

@@ -91,6 +91,21 @@ def test_up_refuses_unknown_service(tmp_path):
     assert r.returncode == 2 and "warpdrive" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_up_refuses_a_port_another_stack_holds(tmp_path):
+    import socket
+    with socket.socket() as taken:   # another stack's router
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "services.hrc.main", "up"], capture_output=True, text=True, timeout=60,
+                           env={**os.environ, "HRC_DATA_DIR": str(tmp_path), "HRC_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}",
+                                "HRC_MONGO_URL": f"mongodb://127.0.0.1:{free_port()}"})
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1].endswith(f"127.0.0.1:{port}, the router's port, is already in use "
+                                                      "(another stack here?): choose a free one with HRC_ZENOH_CONNECT")
+    assert not (tmp_path / "logs" / "router.log").exists()   # nothing was started
+
+
 def test_status_without_router_fails_readably():
     r = subprocess.run([sys.executable, "-m", "services.hrc.main", "status"], capture_output=True, text=True,
                        timeout=30, env={**os.environ, "HRC_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}"})
