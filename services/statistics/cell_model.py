@@ -68,6 +68,7 @@ its MAP on a random subsample first and refines it on all rows (`_coarse_to_fine
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -500,6 +501,25 @@ def _recipe_sample(table: ResultTable, limit: int, seed: int) -> ResultTable:
                                t_end=table.t_end[keep], success=table.success[keep], ids=None, skipped=[])
 
 
+_last_splits: tuple[bytes, np.ndarray] | None = None   # select_splits' last answer, by its inputs
+
+
+def chosen_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, seed: int = 0) -> np.ndarray:
+    """select_splits, answered again without the work when its inputs are the last call's: a
+    recompute of unchanged results (the service's from-scratch fit, POST /statistics/recompute)
+    takes about 3 s of its 3.5 s there on the authors' 1 224 results."""
+    global _last_splits
+    digest = hashlib.sha256()
+    for part in (table.task, table.recipe, table.t_start, table.t_end, table.success, table.task_agent,
+                 np.asarray(codes), quartile):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    digest.update(repr((table.agents, table.task_name, seed)).encode())
+    key = digest.digest()
+    if _last_splits is None or _last_splits[0] != key:
+        _last_splits = (key, select_splits(table, codes, quartile, seed))
+    return _last_splits[1].copy()
+
+
 def select_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, seed: int = 0) -> np.ndarray:
     """Per task code: where its second phase begins, as a fraction of its first quartile, chosen from
     SPLIT_GRID by the posterior. The split is where a task comes near the others or leaves them (in
@@ -585,7 +605,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     if all(known[t] is not None for t in codes):   # a warm refit keeps the last fit's phases
         fraction = np.array([k.split_fraction if k is not None else DEFAULT_SPLIT for k in known])
     else:
-        fraction = select_splits(table, codes, quartile, seed)
+        fraction = chosen_splits(table, codes, quartile, seed)
     split = fraction * quartile
     by_task = _designs(table, pairs, split)
     columns, column_codes, designs, medians, starts = [], [], [], [], []
