@@ -188,9 +188,9 @@ class SimulatedCell(Executor):
                 self._stop.wait(ahead)
         else:
             events = self.cell.advance_until_event()
-        for agent in self.waiting if events else ():
-            self.cell.await_decision(agent)   # that end may have released its next task (module docstring)
-        if events:
+        if events:   # those ends may have released a waiting agent's next task (module docstring)
+            for agent in self.waiting:
+                self.cell.await_decision(agent)
             self.waiting.clear()
         for ev in events:
             job = self.running.pop(ev.agent, None)

@@ -507,7 +507,7 @@ _last_splits: tuple[bytes, np.ndarray] | None = None   # select_splits' last ans
 def chosen_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, seed: int = 0) -> np.ndarray:
     """select_splits, answered again without the work when its inputs are the last call's: a
     recompute of unchanged results (the service's from-scratch fit, POST /statistics/recompute)
-    takes about 3 s of its 3.5 s there on the authors' 1 224 results."""
+    takes most of a fit of the authors' 1 224 results there (about 2.4 s of 2.7 s)."""
     global _last_splits
     digest = hashlib.sha256()
     for part in (table.task, table.recipe, table.t_start, table.t_end, table.success, table.task_agent,
@@ -537,19 +537,20 @@ def select_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, se
         return fraction
 
     def stack_at(frac: np.ndarray, tasks: list[int]) -> tuple[_Stack, list[_Design]]:
-        by_task = _designs(sample, pairs, frac * quartile)
-        designs = [by_task[present[i]][1] if present[i] in by_task else
-                   _alone_design(sample.duration[rows], rows)
-                   for i in tasks for rows in [np.flatnonzero(sample.success & (sample.task == present[i]))]]
-        return _Stack(designs, quartile[[present[i] for i in tasks]]), designs
+        codes_of = [present[i] for i in tasks]
+        by_task = _designs(sample, pairs, frac * quartile, tasks=set(codes_of))
+        designs = [by_task[t][1] if t in by_task else _alone_design(sample.duration[rows], rows)
+                   for t in codes_of for rows in [np.flatnonzero(sample.success & (sample.task == t))]]
+        return _Stack(designs, quartile[codes_of]), designs
 
     everything = list(range(len(present)))
     stack, designs = stack_at(fraction, everything)
     x = stack.map(stack.start(designs, [None] * len(present)))
     values = stack.evaluate(x)[0]
     agent_of = table.task_agent[present]
-    for _ in range(SPLIT_PASSES):
-        stack = stack_at(fraction, everything)[0]
+    for n_pass in range(SPLIT_PASSES):
+        if n_pass:   # the splits the last pass chose
+            stack = stack_at(fraction, everything)[0]
         hinv = stack.laplace(x, floor=1e-3)
         for i, t in enumerate(present):
             # a split changes its task's rows and those of the other agents' tasks (their phase pairs)

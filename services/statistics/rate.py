@@ -119,11 +119,12 @@ def _segments(e_start: float, e_end: float, items: list[tuple[float, float, int]
     return idle, segs, last
 
 
-def _designs(table: ResultTable, pairs: OverlapPairs, split: np.ndarray | None = None
-             ) -> dict[int, tuple[list[int], _Design]]:
-    """Per main task code: (column task codes, design). With `split` (seconds per task code: where an
-    execution's second phase begins, counted from its start) every column c becomes four, 4c + 2u + v,
-    u and v telling whether the main and the concurrent execution are past their split."""
+def _designs(table: ResultTable, pairs: OverlapPairs, split: np.ndarray | None = None,
+             tasks: set[int] | None = None) -> dict[int, tuple[list[int], _Design]]:
+    """Per main task code (of `tasks` only, if given): (column task codes, design). With `split`
+    (seconds per task code: where an execution's second phase begins, counted from its start) every
+    column c becomes four, 4c + 2u + v, u and v telling whether the main and the concurrent execution
+    are past their split."""
     main, other, ov = pairs.ordered()
     task = table.task
     keep = table.success[main]
@@ -139,7 +140,8 @@ def _designs(table: ResultTable, pairs: OverlapPairs, split: np.ndarray | None =
     success_idx = np.flatnonzero(table.success)
     by_task: dict[int, np.ndarray] = {}
     for t in np.unique(task[success_idx]).tolist():
-        by_task[t] = success_idx[task[success_idx] == t]
+        if tasks is None or t in tasks:
+            by_task[t] = success_idx[task[success_idx] == t]
     pair_lo = np.searchsorted(main, np.arange(len(table)), side="left")
     pair_hi = np.searchsorted(main, np.arange(len(table)), side="right")
 

@@ -66,7 +66,7 @@ def _stop_beside_one_task(fitted, offsets: np.ndarray, share_at: np.ndarray):
     post = model.posterior[(robot, x)]
     post.outlier_offsets = offsets
     post.outlier_share_by_offset = np.array([share_at if name == risky else np.zeros_like(offsets)
-                                          for _, name in post.columns])
+                                             for _, name in post.columns])
     post.alone_outlier_share, post.outlier_residuals = 0.0, np.full(21, 20.0)
     for key, other in model.posterior.items():
         if key != (robot, x):
