@@ -26,7 +26,7 @@ Run (PYTHONPATH=. .venv/bin/python bench/bench_design.py …):
   generator [--seeds 5] [--first-seed 0] [--data dirty|plain] [--json gen.json] [--chart docs/convergence_generator.png]
   generator --inputs gen*.json [--chart …]                                   (seeds run in parallel, summed up)
   sim-reference --reference 400 --results ref.jsonl
-  sim [--plans 50] --first-seed S --seeds N --json simS.json --results simS.jsonl     (one per seed range)
+  sim [--plans 50] [--budget 25 --past-target] --first-seed S --seeds N --json simS.json --results simS.jsonl   (one per seed range)
   sim-report --inputs sim*.json --reference-file ref.jsonl --pool sim*.jsonl --chart docs/convergence.png
   explore [--seeds 3]
 """
@@ -185,6 +185,10 @@ def run_sim(args) -> dict:
                 if (k + 1) % 10 == 0 or k + 1 == args.plans:
                     random_curve.append(point(fit(rdocs, "robust").cell_model, len(rdocs), k + 1))
             target = random_curve[-1]["max_std_err"]
+
+            def reached(p: dict) -> bool:   # every coefficient the random plans have, none less known
+                return p["max_std_err"] <= target and len(p["coef"]) >= len(random_curve[-1]["coef"])
+
             print(f"seed {seed}: {args.plans} random plans: max std_err {target:.4f} ({time.perf_counter() - t1:.0f} s)",
                   flush=True)
             ddocs, designed_curve, choose_times = [], [], []
@@ -199,9 +203,9 @@ def run_sim(args) -> dict:
                 fitted = fit(ddocs, "robust").cell_model
                 model = CellModel.from_cell_model(fitted)
                 designed_curve.append(point(fitted, len(ddocs), k + 1))
-                if designed_curve[-1]["max_std_err"] <= target and len(designed_curve[-1]["coef"]) >= len(random_curve[-1]["coef"]):
+                if reached(designed_curve[-1]) and not args.past_target:
                     break
-        needed = designed_curve[-1]["plans"] if designed_curve[-1]["max_std_err"] <= target else None
+        needed = next((p["plans"] for p in designed_curve if reached(p)), None)
         out.append({"seed": seed, "random": random_curve, "designed": designed_curve, "target_max_std_err": target,
                     "designed_plans_to_target": needed, "choose_seconds_max": max(choose_times),
                     "choose_seconds_median": float(np.median(choose_times))})
@@ -230,6 +234,12 @@ def _read_lines(paths) -> list[dict]:
     return [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line.strip()]
 
 
+def _at_target(seed_run: dict) -> dict:
+    """The designed curve's point where it reached the random plans' max std_err (its last if never)."""
+    k = seed_run["designed_plans_to_target"]
+    return seed_run["designed"][k - 1] if k else seed_run["designed"][-1]
+
+
 def sim_report(args) -> dict:
     """The sim figures of `sim` runs (--inputs) against the reference fit: the random plans of --reference-file
     (JSON lines of sim-reference) plus, for each seed, the other seeds' random plans in --pool files (JSON
@@ -252,18 +262,22 @@ def sim_report(args) -> dict:
         ref_plans, reference = refs[s["seed"]]
         for p in s["random"] + s["designed"]:
             p["mae"] = mae(p, reference)
-        r, d = s["random"][-1], s["designed"][-1]
+        r, d, last = s["random"][-1], _at_target(s), s["designed"][-1]
+        after = (f"; after {last['plans']} designed plans: max std_err {last['max_std_err']:.4f}, MAE vs reference "
+                 f"{last['mae']:.4f}" if last is not d else "")
         print(f"seed {s['seed']}: {r['plans']} random plans: max std_err {r['max_std_err']:.4f}, MAE vs reference "
               f"{r['mae']:.4f}; designed: {s['designed_plans_to_target']} plans to reach that max std_err "
-              f"(max {d['max_std_err']:.4f}), MAE vs reference {d['mae']:.4f}; reference {ref_plans} random plans; "
-              f"plan choice max {s['choose_seconds_max']:.2f} s")
+              f"(max {d['max_std_err']:.4f}), MAE vs reference {d['mae']:.4f}{after}; reference {ref_plans} random "
+              f"plans; plan choice max {s['choose_seconds_max']:.2f} s")
     needed = [s["designed_plans_to_target"] or np.inf for s in seeds]
     ref_counts = sorted({refs[s["seed"]][0] for s in seeds})
     print(f"sim ({len(seeds)} seeds; references of {ref_counts} random plans): designed plans to reach the max std_err "
           f"of the random plans {needed}, median {np.median(needed):g} (target <= {seeds[0]['random'][-1]['plans'] // 2}: "
           f"half the random plans); MAE vs reference: random median "
           f"{np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
-          f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}")
+          f"{np.median([_at_target(s)['mae'] for s in seeds]):.4f}"
+          + (f"; after {seeds[0]['designed'][-1]['plans']} designed plans {np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}"
+             if any(_at_target(s) is not s["designed"][-1] for s in seeds) else ""))
     span = str(ref_counts[0]) if len(ref_counts) == 1 else f"{ref_counts[0]}-{ref_counts[-1]}"
     conv = {"reference": f"{span} independent random plans",
             "reference_plans": max(ref_counts), "campaigns": {}}
@@ -320,6 +334,8 @@ def main() -> int:
     ap.add_argument("--results", default=None, help="sim, sim-reference: append every plan's results here (JSON lines)")
     ap.add_argument("--pool", nargs="*", default=[], help="sim-report: results of sim runs whose random plans join "
                     "the reference of the other seeds")
+    ap.add_argument("--past-target", action="store_true", help="sim: run the designed plans to --budget even after "
+                    "they reach the random plans' max std_err (sim-report then gives both points)")
     ap.add_argument("--criterion", choices=design.CRITERIA, default="A")
     ap.add_argument("--data", choices=tuple(DATA), default="dirty", help="generator: the cell-model issue's dirty data "
                     "(default) or the generator's plain defaults")
