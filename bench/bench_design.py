@@ -271,13 +271,14 @@ def sim_report(args) -> dict:
               f"plans; plan choice max {s['choose_seconds_max']:.2f} s")
     needed = [s["designed_plans_to_target"] or np.inf for s in seeds]
     ref_counts = sorted({refs[s["seed"]][0] for s in seeds})
+    went_on = any(_at_target(s) is not s["designed"][-1] for s in seeds)   # sim --past-target
+    after = (f"; after {seeds[0]['designed'][-1]['plans']} designed plans "
+             f"{np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}" if went_on else "")
     print(f"sim ({len(seeds)} seeds; references of {ref_counts} random plans): designed plans to reach the max std_err "
           f"of the random plans {needed}, median {np.median(needed):g} (target <= {seeds[0]['random'][-1]['plans'] // 2}: "
           f"half the random plans); MAE vs reference: random median "
           f"{np.median([s['random'][-1]['mae'] for s in seeds]):.4f}, designed median "
-          f"{np.median([_at_target(s)['mae'] for s in seeds]):.4f}"
-          + (f"; after {seeds[0]['designed'][-1]['plans']} designed plans {np.median([s['designed'][-1]['mae'] for s in seeds]):.4f}"
-             if any(_at_target(s) is not s["designed"][-1] for s in seeds) else ""))
+          f"{np.median([_at_target(s)['mae'] for s in seeds]):.4f}{after}")
     span = str(ref_counts[0]) if len(ref_counts) == 1 else f"{ref_counts[0]}-{ref_counts[-1]}"
     conv = {"reference": f"{span} independent random plans",
             "reference_plans": max(ref_counts), "campaigns": {}}

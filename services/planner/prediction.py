@@ -19,8 +19,7 @@ offsets and weighted by its overlaps. One ε for every context drew the stops of
 risky pairings into plans without them (on a stack's learning results, seed 1, a baseline plan's
 predicted std was 7.45 s against 2.60 s executed, 2.7 s without gross draws), and so did shares by
 phase pair: a stop is a cliff in the offset (sim seed 3: the synergy plan predicted 73.9 s against
-68.5 s executed). `gross_share` says how
-likely a run has at least one: 1 - Π_k (1 - p_k).
+68.5 s executed). `gross_share` says how likely a run has at least one: 1 - Π_k (1 - p_k).
 Without a posterior (paper values) only the point prediction exists.
 
 Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.

@@ -455,6 +455,20 @@ class _Stack:
         return out
 
 
+def _task_designs(table: ResultTable, pairs: OverlapPairs, split: np.ndarray, codes: list[int]
+                  ) -> list[tuple[list[int], _Design]]:
+    """Per task code of `codes` (each with a successful execution), in that order: its column task
+    codes and its design at these splits; a task never beside another agent's has its durations."""
+    by_task = _designs(table, pairs, split, tasks=set(codes))
+    out = []
+    for t in codes:
+        if t not in by_task:
+            rows = np.flatnonzero(table.success & (table.task == t))
+            by_task[t] = ([], _alone_design(table.duration[rows], rows))
+        out.append(by_task[t])
+    return out
+
+
 def _alone_design(durations: np.ndarray, rows: np.ndarray) -> _Design:
     """A task no execution of which overlapped another agent's: its work is its duration."""
     empty = np.zeros(0, dtype=np.int64)
@@ -538,9 +552,7 @@ def select_splits(table: ResultTable, codes: list[int], quartile: np.ndarray, se
 
     def stack_at(frac: np.ndarray, tasks: list[int]) -> tuple[_Stack, list[_Design]]:
         codes_of = [present[i] for i in tasks]
-        by_task = _designs(sample, pairs, frac * quartile, tasks=set(codes_of))
-        designs = [by_task[t][1] if t in by_task else _alone_design(sample.duration[rows], rows)
-                   for t in codes_of for rows in [np.flatnonzero(sample.success & (sample.task == t))]]
+        designs = [design for _, design in _task_designs(sample, pairs, frac * quartile, codes_of)]
         return _Stack(designs, quartile[codes_of]), designs
 
     everything = list(range(len(present)))
@@ -608,20 +620,15 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     else:
         fraction = chosen_splits(table, codes, quartile, seed)
     split = fraction * quartile
-    by_task = _designs(table, pairs, split)
-    columns, column_codes, designs, medians, starts = [], [], [], [], []
-    for t in codes:
-        rows = np.flatnonzero(ok & (table.task == t))
-        dur = table.t_end[rows] - table.t_start[rows]
-        col_codes, design = by_task.get(t, ([], _alone_design(dur, rows)))
+    columns, column_codes, designs, starts = [], [], [], []
+    for t, (col_codes, design) in zip(codes, _task_designs(table, pairs, split, codes)):
         cols = [table.task_key(c) for c in col_codes]
         prev = warm.get(table.task_key(t))
         columns.append(cols)
         column_codes.append(col_codes)
         designs.append(design)
-        medians.append(float(np.quantile(dur, NOMINAL_QUANTILE)))
         starts.append(prev.x if prev is not None and prev.columns == cols else None)
-    medians = np.array(medians)
+    medians = quartile[codes]   # each task's first quartile: where its log W starts and its prior is centred
     stack = _Stack(designs, medians)
     if not outliers and all(st is not None for st in starts):
         x = stack.refine(stack.start(designs, starts), [warm[table.task_key(t)].local_cov for t in codes])
