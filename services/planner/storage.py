@@ -19,9 +19,9 @@ def load_properties(store: st.Store, cell: str | None = None) -> dict[str, TaskP
 
 MODEL_SOURCES = ("cell_model", "paper")
 # What plans are made with unless a request says: the cell model, since it predicts the simulated
-# cell's mean makespans within 3 % (hrc experiment compare --runs 30 on fresh stacks, issue 13; e.g.
-# mosaic-24 seed 0: baseline -0.6 %, synergy +1.8 %). The paper's values, the authors' computation,
-# stay selectable; read with the planner's rate law they are an approximation (statistics README).
+# cell's mean makespans within 3 % (hrc experiment compare --runs 30 on fresh stacks, issue 13; the
+# README has the figures). The paper's values, the authors' computation, stay selectable; read with
+# the planner's rate law they are an approximation (statistics README).
 DEFAULT_MODEL = "cell_model"
 
 
