@@ -74,24 +74,37 @@ def _residuals(values: Any, agent: str, name: str) -> np.ndarray | None:
     return q
 
 
-def _offset_shares(offsets: Any, values: list[Any], agent: str, name: str
-                   ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
-    """The document's outlier_offsets and its synergies' outlier_share_by_offset, (columns, offsets)
-    probabilities; (None, None) when either is missing (an older document: the task's outlier_share
-    stands for all contexts)."""
+def _offset_shares(doc: Mapping[str, Any], values: list[Any], agent: str, name: str
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | tuple[None, None, None]:
+    """The document's outlier_offsets, its synergies' outlier_share_by_offset as (columns, size
+    classes, offsets) probabilities and outlier_share_alone per class (None if the document has
+    none); all None when the offsets or shares are missing (an older document: the task's
+    outlier_share stands for all contexts). A document without outlier_size_classes has one class."""
+    offsets, classes, alone = doc.get("outlier_offsets"), doc.get("outlier_size_classes", 1), doc.get("outlier_share_alone")
     if not offsets or any(v is None for v in values):
-        return None, None
+        return None, None, None
+    if isinstance(classes, bool) or not isinstance(classes, int) or classes < 1:
+        raise PlanningError(f"cell model ({agent}, {name}): outlier_size_classes must be a positive integer")
     try:
         grid = np.asarray(offsets, dtype=float)
-        shares = np.array(values, dtype=float).reshape(len(values), grid.size)
+        shares = np.array(values, dtype=float).reshape(len(values), classes, grid.size)
     except (TypeError, ValueError):
         raise PlanningError(f"cell model ({agent}, {name}): outlier_share_by_offset must hold one number per "
-                            "outlier_offsets") from None
+                            "outlier_offsets and size class") from None
     if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
         raise PlanningError(f"cell model ({agent}, {name}): outlier_offsets must be increasing numbers")
-    if not np.all((shares >= 0) & (shares <= 1)):
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_share_by_offset must be probabilities in [0, 1]")
-    return grid, shares
+    if alone is None or alone == []:
+        alone = None
+    else:   # an older document's is one number
+        try:
+            alone = np.atleast_1d(np.asarray(alone, dtype=float))
+        except (TypeError, ValueError):
+            alone = np.zeros(0)
+        if alone.shape != (classes,):
+            raise PlanningError(f"cell model ({agent}, {name}): outlier_share_alone must hold one number per size class")
+    if not np.all((shares >= 0) & (shares <= 1)) or (alone is not None and not np.all((alone >= 0) & (alone <= 1))):
+        raise PlanningError(f"cell model ({agent}, {name}): outlier shares must be probabilities in [0, 1]")
+    return grid, shares, alone
 
 
 @dataclass
@@ -99,7 +112,8 @@ class TaskPosterior:
     """One task's posterior from the cell model: (log W, log s_1..p) ~ N(mean, cov) jointly; one
     execution's work is W + N(0, spread²) and the time the others cost it varies by loss_cv; with
     probability outlier_share it is a gross one instead, W + a residual from outlier_residuals (the
-    quantiles of the fit's gross executions' residuals, s)."""
+    quantiles of the wide part's residuals, s), its size class (an equal part of their levels) with
+    the class's share in the execution's context."""
 
     columns: list[tuple[str, str]]   # (concurrent agent, concurrent task) of each s, in order
     mean: np.ndarray                 # log W, then per column its s (or its four phase pairs' s), in log
@@ -110,22 +124,26 @@ class TaskPosterior:
     outlier_scale: float = 1.0
     outlier_residuals: np.ndarray | None = None
     outlier_offsets: np.ndarray | None = None         # s: the other task's start minus this one's
-    outlier_share_by_offset: np.ndarray | None = None    # (columns, offsets): the share beside that task there
-    alone_outlier_share: float | None = None          # while the others are idle
+    outlier_share_by_offset: np.ndarray | None = None  # (columns, size classes, offsets): the share beside that task there
+    alone_outlier_share: np.ndarray | None = None     # (size classes,): while the others are idle
 
-    def gross_probability(self, beside: list[tuple[int, float, float]], unknown: float = 0.0) -> float:
-        """Probability that an execution is a gross one, given what runs beside it: (column, offset of
-        that task's start from this one's, fraction of this one's time they overlap) per concurrent
-        task the model has a column for, and the fraction beside tasks it has none for (`unknown`,
-        counted at outlier_share); the rest of its time is alone."""
+    def gross_probability(self, beside: list[tuple[int, float, float]], unknown: float = 0.0) -> np.ndarray:
+        """Per size class, the probability that an execution is a gross one of that class, given what
+        runs beside it: (column, offset of that task's start from this one's, fraction of this one's
+        time they overlap) per concurrent task the model has a column for, and the fraction beside
+        tasks it has none for (`unknown`, counted at outlier_share); the rest of its time is alone."""
         if self.outlier_share_by_offset is None:
-            return self.outlier_share
-        share_alone = self.outlier_share if self.alone_outlier_share is None else self.alone_outlier_share
-        p = unknown * self.outlier_share
+            return np.array([self.outlier_share])
+        classes = self.outlier_share_by_offset.shape[1]
+        even = np.full(classes, self.outlier_share / classes)
+        share_alone = even if self.alone_outlier_share is None else self.alone_outlier_share
+        p = unknown * even
         for col, offset, fraction in beside:
-            p += fraction * float(np.interp(offset, self.outlier_offsets, self.outlier_share_by_offset[col]))
+            p = p + fraction * np.array([np.interp(offset, self.outlier_offsets, by_offset)
+                                         for by_offset in self.outlier_share_by_offset[col]])
         alone = max(0.0, 1.0 - sum(f for _, _, f in beside) - unknown)
-        return min(1.0, p + alone * share_alone)
+        p = p + alone * share_alone
+        return p / max(1.0, p.sum())
 
 
 @dataclass
@@ -238,16 +256,15 @@ class CellModel:
                 if mean.shape != (per * len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
                     raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
                 cov = cov.reshape(mean.size, mean.size)
-                offsets, by_offset = _offset_shares(doc.get("outlier_offsets"),
-                                                    [s.get("outlier_share_by_offset") for s in syn], agent, name)
+                offsets, by_offset, alone = _offset_shares(doc, [s.get("outlier_share_by_offset") for s in syn],
+                                                           agent, name)
                 posterior[(agent, name)] = TaskPosterior(
                     columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
                     outlier_share=float(doc.get("outlier_share") or 0.0),
                     outlier_scale=float(doc.get("outlier_scale") or 1.0),
                     outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name),
-                    outlier_offsets=offsets, outlier_share_by_offset=by_offset,
-                    alone_outlier_share=_number(doc.get("outlier_share_alone")))
+                    outlier_offsets=offsets, outlier_share_by_offset=by_offset, alone_outlier_share=alone)
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

@@ -10,7 +10,8 @@ and their 5 % and 95 % quantiles the 90 % interval for one run.
 The contamination part of the cell model (a share ε of executions c times wider) is what made the fit
 robust to gross outliers: dropped parts, protective stops the model's phases cannot place. They are
 part of what the cell does, so each execution is a gross one with some probability, its work then W
-plus a residual drawn from the fit's own gross executions' (`outlier_residuals`, their quantiles).
+plus a residual drawn from the wide part's own (`outlier_residuals`: quantiles of the rows' residuals,
+each weighted by its probability of being there, so a draw with probability ε is that part itself).
 Leaving them out predicted the simulated cell's synergy plan 14 % short (bench/bench_plan_prediction.py
 on a stack's learning results: 69.2 s predicted, 80.6 s executed; with them 75.5 s). The probability
 is the plan's own: the fit's share of gross executions beside each task by the offset between the
@@ -19,7 +20,13 @@ offsets and weighted by its overlaps. One ε for every context drew the stops of
 risky pairings into plans without them (on a stack's learning results, seed 1, a baseline plan's
 predicted std was 7.45 s against 2.60 s executed, 2.7 s without gross draws), and so did shares by
 phase pair: a stop is a cliff in the offset (sim seed 3: the synergy plan predicted 73.9 s against
-68.5 s executed). `gross_share` says how likely a run has at least one: 1 - Π_k (1 - p_k).
+68.5 s executed). The shares are kept per size class (a quarter of the residuals' levels each), so a
+context draws the sizes it met: on a stack's learning plans (seed 0) the robot's pick_orange was slowed
+2-3 s beside the human's place_blue and stopped 13-15 s beside its pick_blue, one distribution for
+both. A context's mix of sizes is shrunk to its task's (statistics' GROSS_SIZE_PRIOR_ROWS): its own
+alone, often one or two gross executions, let the planner pick a mosaic36 plan whose stops it hid
+(103.31 s predicted, 107.95 ± 8.33 s executed; with the shrinkage the plan chosen ran 102.18 ± 1.41 s).
+`gross_share` says how likely a run has at least one: 1 - Π_k (1 - p_k), p_k the sum of task k's classes.
 Without a posterior (paper values) only the point prediction exists.
 
 Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.
@@ -63,13 +70,13 @@ def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
 
 
 def _gross_probabilities(plan: Plan, task_keys: list[tuple[str, str]], task_post: list[TaskPosterior | None],
-                         start: list[float], end: list[float]) -> np.ndarray:
-    """Per plan task: the probability its execution is a gross one, from the model's gross shares
-    beside each task by the offset between their starts, at the plan's own offsets and overlaps (the
-    point run's); 0 for a task the fit saw no gross execution of (there is nothing to draw its
-    residual from)."""
+                         start: list[float], end: list[float]) -> list[np.ndarray]:
+    """Per plan task and size class: the probability its execution is a gross one of that class, from
+    the model's gross shares beside each task by the offset between their starts, at the plan's own
+    offsets and overlaps (the point run's); none for a task the fit saw no gross execution of (there
+    is nothing to draw its residual from)."""
     agents = [t.agent for t in plan.tasks]
-    out = np.zeros(len(plan.tasks))
+    out = [np.zeros(0)] * len(plan.tasks)
     for k, post in enumerate(task_post):
         if post is None or post.outlier_residuals is None:
             continue
@@ -135,12 +142,17 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
     extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
     share = _gross_probabilities(plan, [keys[u] for u in prep.node], task_post, start0, end0)
-    gross = 1.0 - float(np.prod(1.0 - share))
-    is_gross = rng.random((samples, n_tasks))[:, by_id] < share
+    gross = 1.0 - float(np.prod([1.0 - p.sum() for p in share]))
+    gross_drawn = rng.random((samples, n_tasks))[:, by_id]
     level_drawn = rng.random((samples, n_tasks))[:, by_id]
-    for k in np.flatnonzero(share > 0):
+    is_gross = np.zeros((samples, n_tasks), dtype=bool)
+    for k, p in enumerate(share):
+        if p.sum() <= 0:
+            continue
+        size = np.searchsorted(np.cumsum(p), gross_drawn[:, k], side="right")   # = p.size: not a gross one
+        is_gross[:, k] = size < p.size
         q = task_post[k].outlier_residuals
-        residual = np.interp(level_drawn[:, k], np.linspace(0.0, 1.0, q.size), q)
+        residual = np.interp((size + level_drawn[:, k]) / p.size, np.linspace(0.0, 1.0, q.size), q)
         noise[:, k] = np.where(is_gross[:, k], residual, noise[:, k])
     extra = np.where(is_gross, 0.0, extra)   # a gross execution's residual is its whole excess
     fixed = np.empty(n_nodes)   # d̂ of the nodes without a posterior

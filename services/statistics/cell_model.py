@@ -106,9 +106,11 @@ N_SCALARS = 5                               # per task besides θ: log W, log σ
 COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
 COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
 GROSS_PRIOR_ROWS = 5.0                      # rows' worth of the task's ε each context's gross share starts from
+GROSS_SIZE_PRIOR_ROWS = 2.0                 # gross rows' worth of the task's mix of sizes each context's starts from
 OUTLIER_OFFSETS = np.arange(-12.0, 12.01, 0.5)  # s, the other task's start minus this one's: where gross shares are kept
 OUTLIER_BANDWIDTH = 0.5                     # s: the kernel that spreads a pair's weight over those offsets
 RESIDUAL_QUANTILES = np.linspace(0.0, 1.0, 21)  # of the outliers' residuals, stored for the planner's prediction
+OUTLIER_SIZE_CLASSES = 4                    # equal parts of those residuals' levels, each with its shares by context
 
 TaskKey = tuple[str, str]
 
@@ -127,9 +129,10 @@ class TaskFit:
     split: float                     # s from the start where this task's second phase begins
     split_fraction: float            # the same as a fraction of its durations' first quartile (select_splits)
     outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
-    # of the wide part's rows' W_e - W; empty when no row is more likely there
-    outlier_share_by_offset: np.ndarray = field(default_factory=lambda: np.zeros((0, OUTLIER_OFFSETS.size)))  # gross_shares
-    alone_outlier_share: float = 0.0                 # the same while the others are idle
+    # of the rows' W_e - W weighted by their wide part's probability (wide_residuals)
+    outlier_share_by_offset: np.ndarray = field(  # gross_shares: (columns, size classes, offsets)
+        default_factory=lambda: np.zeros((0, OUTLIER_SIZE_CLASSES, OUTLIER_OFFSETS.size)))
+    alone_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros(OUTLIER_SIZE_CLASSES))  # while alone
 
     @property
     def q(self) -> int:
@@ -652,7 +655,7 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     for t, code in enumerate(codes):
         rows = stack.row_slices[t]
         wide = narrow[rows] < 0.5
-        gross = residual[rows][wide]
+        share = 1.0 - narrow[rows]
         q = int(stack.ps[t])
         p = q // (1 + PHASES)
         trans = np.zeros((1 + PHASES * p, q + N_SCALARS))   # (log W, log s of the cells) from the local parameters
@@ -662,25 +665,55 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
         fit = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
                       cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
                       outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
-                      outlier_residuals=np.quantile(gross, RESIDUAL_QUANTILES) if gross.size else gross)
+                      outlier_residuals=wide_residuals(residual[rows], share))
+        wide_by_size = np.zeros((share.size, OUTLIER_SIZE_CLASSES))
+        wide_by_size[np.arange(share.size), size_classes(residual[rows], share)] = share
         fit.outlier_share_by_offset, fit.alone_outlier_share = gross_shares(
-            table, pairs, designs[t], column_codes[t], 1.0 - narrow[rows], fit.outlier_share)
+            table, pairs, designs[t], column_codes[t], wide_by_size,
+            fit.outlier_share * wide_by_size.sum(axis=0) / max(share.sum(), 1e-300))
         out[code] = fit
     return out
 
 
+def wide_residuals(residual: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """The quantiles (RESIDUAL_QUANTILES) of the wide part's residuals: every row weighted by how likely
+    it is there (ε is their mean, up to its prior), so a draw with probability ε from them is the
+    mixture's own wide part. The rows more likely there alone made every gross draw of a task a stop
+    where its ε was mostly rows a few σ out: the human's pick_blue in 50 random plans of the simulated
+    cell (seed 0) had one 15.4 s stop in 100 rows and ε 0.022, so 2.2 stops were drawn per 100
+    executions. Empty without weight."""
+    if residual.size == 0 or share.sum() <= 0.0:
+        return np.zeros(0)
+    return np.quantile(residual, RESIDUAL_QUANTILES, weights=share, method="inverted_cdf")
+
+
+def size_classes(residual: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """Per row, its wide-part size class: which of OUTLIER_SIZE_CLASSES equal parts of the levels of
+    wide_residuals (the rows' weighted ranks, smallest residuals first) its residual falls in."""
+    order = np.argsort(residual, kind="stable")
+    w = share[order]
+    level = np.empty(residual.size)
+    level[order] = (np.cumsum(w) - 0.5 * w) / max(w.sum(), 1e-300)
+    return np.minimum((level * OUTLIER_SIZE_CLASSES).astype(int), OUTLIER_SIZE_CLASSES - 1)
+
+
 def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_codes: list[int],
-                 wide: np.ndarray, share: float) -> tuple[np.ndarray, float]:
-    """Where the gross executions happen: per column and offset (p, OUTLIER_OFFSETS) the share of the
-    wide part among the rows beside an execution of that task which started that long after theirs
-    (each pair weighted by the fraction of the row's time it overlaps, spread over the offsets by a
-    Gaussian kernel of OUTLIER_BANDWIDTH), and the same for the rows' time while the others were idle;
-    each shrunk to the task's share ε by GROSS_PRIOR_ROWS rows. In the simulated cell a protective
-    stop is a cliff in the two tasks' offset: the robot's pick_orange stopped in 3 of 4 executions
-    whose human pick_blue began 2-4 s earlier, in none of 15 that began together (50 random plans,
-    seed 3); the phase pairs could not tell those apart, and the prediction drew stops into plans
-    that kept clear of them. The planner's prediction reads these at a plan's own offsets."""
-    p, grid = len(col_codes), OUTLIER_OFFSETS
+                 wide: np.ndarray, share: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the gross executions happen, per size class: wide (rows, classes) the rows' probability
+    of the wide part in each class (0 in the others), share (classes,) the task's ε in each; per
+    column, class and offset (p, classes, OUTLIER_OFFSETS) the share of the wide part among the rows
+    beside an execution of that task which started that long after theirs (each pair weighted by
+    the fraction of the row's time it overlaps, spread over the offsets by a Gaussian kernel of
+    OUTLIER_BANDWIDTH), and per class the same for the rows' time while the others were idle; each
+    shrunk to the task's (_shrunk). In the simulated cell a protective stop is a
+    cliff in the two tasks' offset: the robot's pick_orange stopped in 3 of 4 executions whose human
+    pick_blue began 2-4 s earlier, in none of 15 that began together (50 random plans, seed 3); the
+    phase pairs could not tell those apart, and the prediction drew stops into plans that kept clear
+    of them. The classes say how large they are where they happen: on a stack's learning plans the
+    robot's pick_orange was slowed 2-3 s in the wide part beside the human's place_blue and stopped
+    13-15 s beside its pick_blue, and one residual distribution for both drew stops into the place's
+    context. The planner's prediction reads these at a plan's own offsets."""
+    p, grid, classes = len(col_codes), OUTLIER_OFFSETS, wide.shape[1]
     dur = np.maximum(table.duration[design.rows], 1e-9)
     position = np.full(len(table), -1)
     position[design.rows] = np.arange(design.n)
@@ -690,13 +723,29 @@ def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_c
     sel = (position[main] >= 0) & (column[table.task[other]] >= 0)
     row, col = position[main[sel]], column[table.task[other[sel]]]
     offset = table.t_start[other[sel]] - table.t_start[main[sel]]
-    kernel = np.exp(-0.5 * ((offset[:, None] - grid) / OUTLIER_BANDWIDTH) ** 2) * (overlap[sel] / dur[row])[:, None]
-    hits, weight = np.zeros((p, grid.size)), np.zeros((p, grid.size))
-    np.add.at(hits, col, kernel * wide[row, None])
-    np.add.at(weight, col, kernel)
+    order = np.argsort(col, kind="stable")   # the pairs by column: sums per column in one reduceat each
+    row, col, offset, fraction = row[order], col[order], offset[order], (overlap[sel] / dur[row])[order]
+    kernel = np.exp(-0.5 * ((offset[:, None] - grid) / OUTLIER_BANDWIDTH) ** 2) * fraction[:, None]
+    present, first = np.unique(col, return_index=True)
+    hits, weight = np.zeros((p, classes, grid.size)), np.zeros((p, 1, grid.size))
+    if col.size:
+        for k in range(classes):
+            hits[present, k] = np.add.reduceat(kernel * wide[row, k, None], first, axis=0)
+        weight[present, 0] = np.add.reduceat(kernel, first, axis=0)
     idle = design.idle / dur
-    alone = (wide @ idle + GROSS_PRIOR_ROWS * share) / (idle.sum() + GROSS_PRIOR_ROWS)
-    return (hits + GROSS_PRIOR_ROWS * share) / (weight + GROSS_PRIOR_ROWS), float(alone)
+    return _shrunk(hits, weight, share[:, None]), _shrunk(idle @ wide, idle.sum(), share)
+
+
+def _shrunk(hits: np.ndarray, weight: np.ndarray | float, share: np.ndarray) -> np.ndarray:
+    """Per size class (axis -2 of hits, or its only axis) the share of a context: its total share shrunk
+    to the task's ε by GROSS_PRIOR_ROWS rows, times its mix of sizes shrunk to the task's by
+    GROSS_SIZE_PRIOR_ROWS gross rows (the total's prior alone weighs ε·5 rows: a context's one gross
+    execution would decide its sizes)."""
+    eps = float(share.sum())
+    total = hits.sum(axis=0 if hits.ndim == 1 else -2, keepdims=True)
+    p = (total + GROSS_PRIOR_ROWS * eps) / (weight + GROSS_PRIOR_ROWS)
+    mix = (hits + GROSS_SIZE_PRIOR_ROWS * share / max(eps, 1e-300)) / (total + GROSS_SIZE_PRIOR_ROWS)
+    return p * mix
 
 
 def _num(x: float | None) -> float | None:
@@ -718,7 +767,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
-                       outlier_share_alone=None, outlier_offsets=[],
+                       outlier_share_alone=[], outlier_size_classes=OUTLIER_SIZE_CLASSES, outlier_offsets=[],
                        outlier_scale=None, outlier_residuals=[], rows=0, outliers=0, phase_split=None, synergies=[],
                        posterior=None)
             docs.append(doc)
@@ -731,11 +780,12 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
-                        "outlier_share_by_offset": [float(v) for v in tf.outlier_share_by_offset[k]],
+                        "outlier_share_by_offset": [float(v) for v in tf.outlier_share_by_offset[k].ravel()],
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
-                   outlier_share_alone=tf.alone_outlier_share, outlier_offsets=[float(v) for v in OUTLIER_OFFSETS],
+                   outlier_share_alone=[float(v) for v in tf.alone_outlier_share],
+                   outlier_size_classes=OUTLIER_SIZE_CLASSES, outlier_offsets=[float(v) for v in OUTLIER_OFFSETS],
                    outlier_residuals=[float(v) for v in tf.outlier_residuals],
                    rows=tf.rows,
                    outliers=tf.outliers, phase_split=tf.split, synergies=syn,

@@ -7,7 +7,8 @@ import pytest
 
 from services.runtime import schemas
 from services.statistics import fit, random_cell, simulate
-from services.statistics.cell_model import fit_tasks
+from services.statistics.cell_model import (GROSS_PRIOR_ROWS, OUTLIER_SIZE_CLASSES, _shrunk, fit_tasks, size_classes,
+                                           wide_residuals)
 from services.statistics.synergy import table_pairs
 
 
@@ -110,6 +111,33 @@ def test_the_gross_executions_residuals_are_stored_for_the_prediction():
         q = np.array(d["outlier_residuals"])
         assert q.size == 21 and (np.diff(q) >= 0).all() and d["outliers"] >= 5
         assert 2.2 * d["nominal"] < q[10] < 3.8 * d["nominal"], (d["agent"], d["name"], q[10], d["nominal"])
+
+
+def test_the_wide_part_s_residuals_and_size_classes_weigh_each_row_by_its_probability_there():
+    rng = np.random.default_rng(0)
+    residual = np.r_[rng.normal(0.0, 1.0, 200), 15.0]   # one stop among 200 regular rows
+    share = np.r_[np.full(200, 0.02), 1.0]               # the regular rows' soft weight: 4 rows' worth
+    q = wide_residuals(residual, share)
+    # the stop is a fifth of the wide part's weight: the top fifth of its quantiles, not all of them
+    assert q[-1] == 15.0 and q[-4] == 15.0 and q[10] < 2.0
+    size = size_classes(residual, share)
+    assert size[-1] == OUTLIER_SIZE_CLASSES - 1
+    order = np.argsort(residual)
+    assert (np.diff(size[order]) >= 0).all()   # larger residuals, larger classes
+    mass = np.bincount(size, weights=share, minlength=OUTLIER_SIZE_CLASSES) / share.sum()
+    assert mass == pytest.approx(np.full(OUTLIER_SIZE_CLASSES, 1 / OUTLIER_SIZE_CLASSES), abs=0.1)
+
+
+def test_a_context_s_gross_share_and_mix_of_sizes_are_shrunk_to_the_task_s():
+    eps = np.full(OUTLIER_SIZE_CLASSES, 0.02)        # the task's ε 0.08, its sizes evenly mixed
+    one_stop = np.zeros(OUTLIER_SIZE_CLASSES)
+    one_stop[-1] = 1.0                                # a context of 10 rows with one gross execution, a stop
+    share = _shrunk(one_stop, 10.0, eps)
+    assert share.sum() == pytest.approx((1.0 + GROSS_PRIOR_ROWS * 0.08) / (10.0 + GROSS_PRIOR_ROWS))
+    # that one execution does not make every gross one there a stop: the mix keeps part of the task's
+    assert 0.3 < share[-1] / share.sum() < 0.8 and (share[:-1] > 0).all()
+    many = _shrunk(40.0 * one_stop, 100.0, eps)       # forty stops: the context's own mix
+    assert many[-1] / many.sum() > 0.95
 
 
 def test_warm_refit_after_new_results_equals_a_cold_fit():
