@@ -70,6 +70,27 @@ def test_gross_shares_must_match_their_size_classes(fitted):
             CellModel.from_cell_model([{**d, **bad} if d is task else d for d in docs], result.task_durations)
 
 
+def test_a_document_from_before_the_size_classes_is_read_as_one_class(fitted):
+    # a store written by an earlier version: total shares by offset, one number alone, no classes
+    _, result = fitted
+    docs = [dict(d) for d in result.cell_model]
+    old = []
+    for d in docs:
+        k, n = d["outlier_size_classes"], len(d["outlier_offsets"])
+        syn = [{**x, "outlier_share_by_offset": np.reshape(x["outlier_share_by_offset"], (k, n)).sum(axis=0).tolist()}
+               for x in d["synergies"]]
+        old.append({key: v for key, v in d.items() if key != "outlier_size_classes"}
+                   | {"synergies": syn, "outlier_share_alone": float(sum(d["outlier_share_alone"]))})
+    new_model = CellModel.from_cell_model(docs, result.task_durations)
+    old_model = CellModel.from_cell_model(old, result.task_durations)
+    for key, post in old_model.posterior.items():
+        assert post.outlier_share_by_offset.shape[1] == 1
+        beside = [(c, 1.0, 0.5 / len(post.columns)) for c in range(len(post.columns))]
+        # the same total probability; one class draws from all of outlier_residuals
+        assert post.gross_probability(beside).sum() == pytest.approx(
+            new_model.posterior[key].gross_probability(beside).sum())
+
+
 def _stop_beside_one_task(fitted, offsets: np.ndarray, share_at: np.ndarray, safe_at: np.ndarray | None = None,
                           residuals: np.ndarray = np.full(21, 20.0)):
     """The model with gross executions (20 s longer) for the robot's first task x only, beside the
