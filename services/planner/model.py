@@ -98,10 +98,11 @@ def _offset_shares(doc: Mapping[str, Any], values: list[Any], agent: str, name: 
     else:   # an older document's is one number
         try:
             alone = np.atleast_1d(np.asarray(alone, dtype=float))
+            if alone.shape != (classes,):
+                raise ValueError
         except (TypeError, ValueError):
-            alone = np.zeros(0)
-        if alone.shape != (classes,):
-            raise PlanningError(f"cell model ({agent}, {name}): outlier_share_alone must hold one number per size class")
+            raise PlanningError(f"cell model ({agent}, {name}): outlier_share_alone must hold one number per size "
+                                "class") from None
     if not np.all((shares >= 0) & (shares <= 1)) or (alone is not None and not np.all((alone >= 0) & (alone <= 1))):
         raise PlanningError(f"cell model ({agent}, {name}): outlier shares must be probabilities in [0, 1]")
     return grid, shares, alone

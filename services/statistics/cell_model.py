@@ -666,11 +666,8 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
                       cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
                       outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
                       outlier_residuals=wide_residuals(residual[rows], share))
-        wide_by_size = np.zeros((share.size, OUTLIER_SIZE_CLASSES))
-        wide_by_size[np.arange(share.size), size_classes(residual[rows], share)] = share
         fit.outlier_share_by_offset, fit.alone_outlier_share = gross_shares(
-            table, pairs, designs[t], column_codes[t], wide_by_size,
-            fit.outlier_share * wide_by_size.sum(axis=0) / max(share.sum(), 1e-300))
+            table, pairs, designs[t], column_codes[t], share, size_classes(residual[rows], share), fit.outlier_share)
         out[code] = fit
     return out
 
@@ -698,22 +695,25 @@ def size_classes(residual: np.ndarray, share: np.ndarray) -> np.ndarray:
 
 
 def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_codes: list[int],
-                 wide: np.ndarray, share: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where the gross executions happen, per size class: wide (rows, classes) the rows' probability
-    of the wide part in each class (0 in the others), share (classes,) the task's ε in each; per
-    column, class and offset (p, classes, OUTLIER_OFFSETS) the share of the wide part among the rows
-    beside an execution of that task which started that long after theirs (each pair weighted by
-    the fraction of the row's time it overlaps, spread over the offsets by a Gaussian kernel of
-    OUTLIER_BANDWIDTH), and per class the same for the rows' time while the others were idle; each
-    shrunk to the task's (_shrunk). In the simulated cell a protective stop is a
-    cliff in the two tasks' offset: the robot's pick_orange stopped in 3 of 4 executions whose human
+                 wide: np.ndarray, size: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the gross executions happen, per size class: from the rows' probability of the wide part
+    (wide), their size classes (size_classes) and the task's ε (share), per column, class and offset
+    (p, OUTLIER_SIZE_CLASSES, OUTLIER_OFFSETS) the share of the wide part among the rows beside an
+    execution of that task which started that long after theirs (each pair weighted by the fraction
+    of the row's time it overlaps, spread over the offsets by a Gaussian kernel of OUTLIER_BANDWIDTH),
+    and per class the same for the rows' time while the others were idle; each shrunk to the task's
+    (_shrunk). In the simulated cell a protective stop is a cliff in the two tasks' offset: the
+    robot's pick_orange stopped in 3 of 4 executions whose human
     pick_blue began 2-4 s earlier, in none of 15 that began together (50 random plans, seed 3); the
     phase pairs could not tell those apart, and the prediction drew stops into plans that kept clear
     of them. The classes say how large they are where they happen: on a stack's learning plans the
     robot's pick_orange was slowed 2-3 s in the wide part beside the human's place_blue and stopped
     13-15 s beside its pick_blue, and one residual distribution for both drew stops into the place's
     context. The planner's prediction reads these at a plan's own offsets."""
-    p, grid, classes = len(col_codes), OUTLIER_OFFSETS, wide.shape[1]
+    p, grid, classes = len(col_codes), OUTLIER_OFFSETS, OUTLIER_SIZE_CLASSES
+    by_size = np.zeros((wide.size, classes))   # each row's wide-part probability in its class
+    by_size[np.arange(wide.size), size] = wide
+    mix = by_size.sum(axis=0) / max(wide.sum(), 1e-300)   # the task's mix of sizes
     dur = np.maximum(table.duration[design.rows], 1e-9)
     position = np.full(len(table), -1)
     position[design.rows] = np.arange(design.n)
@@ -730,22 +730,20 @@ def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_c
     hits, weight = np.zeros((p, classes, grid.size)), np.zeros((p, 1, grid.size))
     if col.size:
         for k in range(classes):
-            hits[present, k] = np.add.reduceat(kernel * wide[row, k, None], first, axis=0)
+            hits[present, k] = np.add.reduceat(kernel * by_size[row, k, None], first, axis=0)
         weight[present, 0] = np.add.reduceat(kernel, first, axis=0)
     idle = design.idle / dur
-    return _shrunk(hits, weight, share[:, None]), _shrunk(idle @ wide, idle.sum(), share)
+    return _shrunk(hits, weight, share, mix[:, None]), _shrunk(idle @ by_size, idle.sum(), share, mix)
 
 
-def _shrunk(hits: np.ndarray, weight: np.ndarray | float, share: np.ndarray) -> np.ndarray:
+def _shrunk(hits: np.ndarray, weight: np.ndarray | float, eps: float, mix: np.ndarray) -> np.ndarray:
     """Per size class (axis -2 of hits, or its only axis) the share of a context: its total share shrunk
-    to the task's ε by GROSS_PRIOR_ROWS rows, times its mix of sizes shrunk to the task's by
+    to the task's ε by GROSS_PRIOR_ROWS rows, times its mix of sizes shrunk to the task's (mix) by
     GROSS_SIZE_PRIOR_ROWS gross rows (the total's prior alone weighs ε·5 rows: a context's one gross
     execution would decide its sizes)."""
-    eps = float(share.sum())
     total = hits.sum(axis=0 if hits.ndim == 1 else -2, keepdims=True)
     p = (total + GROSS_PRIOR_ROWS * eps) / (weight + GROSS_PRIOR_ROWS)
-    mix = (hits + GROSS_SIZE_PRIOR_ROWS * share / max(eps, 1e-300)) / (total + GROSS_SIZE_PRIOR_ROWS)
-    return p * mix
+    return p * (hits + GROSS_SIZE_PRIOR_ROWS * mix) / (total + GROSS_SIZE_PRIOR_ROWS)
 
 
 def _num(x: float | None) -> float | None:

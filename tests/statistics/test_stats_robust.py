@@ -129,14 +129,14 @@ def test_the_wide_part_s_residuals_and_size_classes_weigh_each_row_by_its_probab
 
 
 def test_a_context_s_gross_share_and_mix_of_sizes_are_shrunk_to_the_task_s():
-    eps = np.full(OUTLIER_SIZE_CLASSES, 0.02)        # the task's ε 0.08, its sizes evenly mixed
+    even = np.full(OUTLIER_SIZE_CLASSES, 1 / OUTLIER_SIZE_CLASSES)   # the task's ε 0.08, its sizes evenly mixed
     one_stop = np.zeros(OUTLIER_SIZE_CLASSES)
     one_stop[-1] = 1.0                                # a context of 10 rows with one gross execution, a stop
-    share = _shrunk(one_stop, 10.0, eps)
+    share = _shrunk(one_stop, 10.0, 0.08, even)
     assert share.sum() == pytest.approx((1.0 + GROSS_PRIOR_ROWS * 0.08) / (10.0 + GROSS_PRIOR_ROWS))
     # that one execution does not make every gross one there a stop: the mix keeps part of the task's
     assert 0.3 < share[-1] / share.sum() < 0.8 and (share[:-1] > 0).all()
-    many = _shrunk(40.0 * one_stop, 100.0, eps)       # forty stops: the context's own mix
+    many = _shrunk(40.0 * one_stop, 100.0, 0.08, even)   # forty stops: the context's own mix
     assert many[-1] / many.sum() > 0.95
 
 
