@@ -1,6 +1,8 @@
 """The planner's inputs from the document store: task properties, durations and synergies of a cell."""
 from __future__ import annotations
 
+import time
+
 from services.runtime import store as st
 from services.runtime.collections import cell_model, task_durations, task_properties, task_synergies
 
@@ -32,14 +34,38 @@ def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_M
     if source not in MODEL_SOURCES:
         raise PlanningError(f"unknown model {source!r}; expected one of {', '.join(MODEL_SOURCES)}")
     if source == "cell_model":
-        docs = cell_model.find(store, cell, bare=True)
-        if any(d.get("nominal") for d in docs):
-            return CellModel.from_cell_model(docs, task_durations.find(store, cell, bare=True))
+        docs, durations, missing = _whole_cell_model(store, cell)
+        if any(d.get("nominal") for d in docs) and not missing:
+            return CellModel.from_cell_model(docs, durations)
     model = _paper_model(store, cell)
     if source == "cell_model":
-        model.warnings.append("no cell model in the store yet (the statistics service writes it from the stored "
-                              "results): planned with the paper's durations and synergies")
+        why = (f"the stored cell model lacks {', '.join(f'{a}:{n}' for a, n in sorted(missing)[:5])}, which have "
+               f"durations" if missing else "no cell model in the store yet")
+        model.warnings.append(f"{why} (the statistics service writes it from the stored results): planned with the "
+                              f"paper's durations and synergies")
     return model
+
+
+WHOLE_READS, READ_PAUSE = 6, 0.2  # s: a write of the cell model takes a fraction of a second
+
+
+def _whole_cell_model(store: st.Store, cell: str | None):
+    """The cell model's documents as one write left them, the durations, and the tasks with an expected
+    duration the model lacks. The statistics service writes the durations, then the model's documents
+    one by one, so a read meanwhile sees part of a write: the first write's documents so far (a goal's
+    task missing: the planner refused the goal), or two fits' stamps. Read again until the model covers
+    the durations, from one fit."""
+    for _ in range(WHOLE_READS):
+        docs = cell_model.find(store, cell, bare=True)
+        durations = task_durations.find(store, cell, bare=True)
+        if not docs:
+            return docs, durations, set()
+        missing = ({(d.get("agent"), d.get("name")) for d in durations if d.get("expected_duration") is not None}
+                   - {(d.get("agent"), d.get("name")) for d in docs if d.get("nominal")})
+        if not missing and len({d.get("results") for d in docs}) == 1:
+            break
+        time.sleep(READ_PAUSE)
+    return docs, durations, missing
 
 
 def _paper_model(store: st.Store, cell: str | None) -> CellModel:

@@ -56,6 +56,23 @@ class Command:
     def output(self) -> str:
         return self.log.read_text(errors="replace")
 
+    def printed(self, text: str) -> bool:
+        return text in " ".join(self.output().split())
+
+    def wait_for(self, predicate, timeout: float, interval: float, what: str) -> None:
+        """Until predicate() holds; a command that ended first, or a wait past timeout (within the
+        test's 300 s, so the failure is ours, with the output), fails with what it printed."""
+        def reached():
+            if predicate():
+                return True
+            if self.proc.poll() is not None:
+                raise AssertionError(f"the command ended with exit {self.proc.returncode} before {what}")
+            return False
+        try:
+            wait_until(reached, timeout, interval, what=what)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; it printed:\n{self.output()[-3000:]}") from None
+
     def state(self) -> dict:
         try:
             return json.loads((Path(self.env["HRC_DATA_DIR"]) / "stack.json").read_text())["components"]
@@ -131,29 +148,29 @@ def importing(cmd: Command) -> None:
 
 
 def children_starting(cmd: Command) -> None:
-    wait_until(lambda: cmd.state(), 60, 0.02, what="the first child started")
+    cmd.wait_for(lambda: cmd.state(), 60, 0.02, "the first child started")
 
 
 def services_spawned(cmd: Command) -> None:
-    wait_until(lambda: all(v.get("pid") for v in cmd.state().values()) and set(alive_names(config(cmd.env))) <= set(cmd.state()), 90,
-               0.05, what="every service spawned")
+    cmd.wait_for(lambda: all(v.get("pid") for v in cmd.state().values())
+                 and set(alive_names(config(cmd.env))) <= set(cmd.state()), 90, 0.05, "every service spawned")
 
 
 def all_alive(cmd: Command) -> None:
-    wait_until(lambda: alive(cmd.env), 120, 0.2, what="every service alive")
+    cmd.wait_for(lambda: alive(cmd.env), 120, 0.2, "every service alive")
 
 
 def campaign_running(cmd: Command) -> None:
-    wait_until(lambda: plan_runs(cmd.env) >= 1, 180, 0.2, what="the first plan run")
+    cmd.wait_for(lambda: plan_runs(cmd.env) >= 1, 180, 0.2, "the first plan run")
 
 
 def serving(cmd: Command) -> None:
-    wait_until(lambda: "Ctrl-C stops" in " ".join(cmd.output().split()), 300, 0.2, what="the serving phase")
+    cmd.wait_for(lambda: cmd.printed("Ctrl-C stops"), 200, 0.2, "the serving phase")
 
 
 def line(text: str):
     def wait(cmd: Command) -> None:
-        wait_until(lambda: text in " ".join(cmd.output().split()), 300, 0.1, what=repr(text))
+        cmd.wait_for(lambda: cmd.printed(text), 200, 0.1, repr(text))
     wait.__name__ = f"after {text!r}"
     return wait
 
@@ -240,7 +257,7 @@ def running_stack(tmp_path_factory):
     up = Command(["up", "--import", str(SAFETY_AREAS)], env, tmp)
     try:
         all_alive(up)
-        wait_until(lambda: "imported task_synergies" in up.output(), 60, 0.2, what="the import")
+        up.wait_for(lambda: up.printed("imported task_synergies"), 60, 0.2, "the import")
         yield env, tmp
     finally:
         up.stop_with(signal.SIGTERM)
@@ -254,7 +271,7 @@ def test_experiment_learn_on_a_running_stack(commands, running_stack, sig, tmp_p
     before = plan_runs(env)
     cmd = Command(["experiment", "learn", "--plans", "20", "--out", str(tmp_path / "out")], env, tmp_path)
     commands.append(cmd)
-    check_stop(cmd, lambda c: wait_until(lambda: plan_runs(env) > before, 120, 0.2, what="a plan run"), sig,
+    check_stop(cmd, lambda c: c.wait_for(lambda: plan_runs(env) > before, 120, 0.2, "a plan run"), sig,
                stopped(sig))
     assert "the running stack goes on" in cmd.output()
     assert alive(env), "the running stack was stopped with the command"

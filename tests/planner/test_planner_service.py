@@ -92,6 +92,38 @@ def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
         stack.store.replace_all(st.TASK_DURATIONS, saved_durations)
 
 
+def test_a_cell_model_read_while_it_is_written_is_read_again_until_whole(stack):
+    """The statistics service writes the durations, then the cell model's documents one by one: a read
+    meanwhile is read again until the model covers the durations (CI: a solve just after the stack's first
+    fit was refused, "no expected duration" for a task whose document was not written yet). One that still
+    lacks tasks plans with the paper's values and says which tasks."""
+    import threading
+
+    from harness import SAFETY_AREAS
+    from services.planner.storage import load_model
+    from services.runtime import extjson
+    from services.statistics import fit
+
+    fitted = fit(extjson.read_documents(SAFETY_AREAS / "task_results.json"), "robust")
+    docs = [{**d, "results": 1224, "updated": 1.7e9} for d in fitted.cell_model]
+    saved_durations = stack.store.find(st.TASK_DURATIONS, projection={"_id": 0})
+    try:
+        stack.store.replace_all(st.TASK_DURATIONS, fitted.task_durations)
+        stack.store.replace_all(st.CELL_MODEL, docs[:2])
+        half = stack.solve({"goal": goal_yaml(), "mode": "baseline", "time_limit": 1, "model": "cell_model"})
+        assert half["planner"]["model"] == {"source": "paper"} and len(half["tasks"]) == 24
+        assert f"lacks {docs[2]['agent']}:{docs[2]['name']}" in " ".join(half["planner"]["warnings"])
+        writer = threading.Timer(0.3, lambda: [stack.store.upsert(st.CELL_MODEL, d) for d in docs[2:]])
+        writer.start()
+        whole = load_model(stack.store)  # its first read sees two documents
+        writer.join()
+        assert whole.info["source"] == "cell_model" and not whole.warnings
+        assert len(whole.posterior) == len(docs)
+    finally:
+        stack.store[st.CELL_MODEL].delete_many({"cell": stack.store.cfg.cell})
+        stack.store.replace_all(st.TASK_DURATIONS, saved_durations)
+
+
 @pytest.mark.xfail(strict=True, reason="known bug (issue 13): a baseline planned with model=cell_model gives "
                    "pick_orange_box 6.43 s, neither d̂ (6.85 s) nor at least the nominal alone (6.44 s)")
 def test_a_cell_model_baseline_plans_with_the_mean_over_contexts(stack):
