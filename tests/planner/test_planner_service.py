@@ -67,7 +67,6 @@ def test_solve_plans_with_the_cell_model_and_predicts_an_interval(stack):
 
     fitted = fit(extjson.read_documents(SAFETY_AREAS / "task_results.json"), "robust")
     model = fitted.cell_model
-    nominal = {(d["agent"], d["name"]): d["nominal"] for d in model}
     # the model's own d̂ beside it, as the statistics service keeps both (not the module's made-up durations)
     saved_durations = stack.store.find(st.TASK_DURATIONS, projection={"_id": 0})
     try:
