@@ -56,6 +56,7 @@ _SCALE = 1000  # fixed-point scale of the coupled-duration equation
 SELECTION_SAMPLES = 300  # Monte Carlo runs per candidate plan when a posterior chooses between them
 ALTERNATIVES = 12        # the search's best distinct schedules kept as candidates for that choice
 SEARCH_DRIFT = 0.1       # with a posterior the search scores a schedule also with each agent 10 % slower
+TIMING_SAMPLES = (10, 40)  # Monte Carlo runs timed on a first plan: the cost of the predictions still to come
 _STATUS = {cp_model.OPTIMAL: "OPTIMAL", cp_model.FEASIBLE: "FEASIBLE"}
 
 
@@ -481,7 +482,8 @@ def solve_goal(
     90 % interval of one run from ``samples`` Monte Carlo runs of the evaluator (prediction.py).
 
     ``time_limit`` (s) bounds the whole call. In ``synergy`` mode up to ``baseline_fraction`` of it goes
-    to the baseline CP-SAT plan, the search runs until ``search_fraction`` of it, CP-SAT the rest. In
+    to the baseline CP-SAT plan, the search runs until ``search_fraction`` of it, CP-SAT the rest but what
+    the predictions after it will take (timed on a first plan; the candidates scored are as many as fit). In
     ``not-neighbouring`` mode the pairs are ``avoid_pairs``, else the goal's ``not_neighbouring`` list,
     else the task-name pairs whose synergy reaches ``avoid_threshold``.
     """
@@ -505,6 +507,19 @@ def solve_goal(
     index = {t.id: k for k, t in enumerate(tasks)}
     info: dict = {}
     baseline_plan: Plan | None = None
+    recipe = recipe or new_recipe_id()
+
+    def plan_of(d: Decoded) -> Plan:
+        rows = [PlannedTask(id=t.id, name=t.options[d.assignment[t.id]], agent=d.assignment[t.id],
+                            precedence=d.precedence[t.id], t_start_planned=d.t_start[t.id], t_end_planned=d.t_end[t.id])
+                for t in sorted(tasks, key=lambda t: (d.t_start[t.id], index[t.id]))]
+        return Plan(tasks=rows, recipe=recipe, cell=cell)
+
+    # The predictions after the search and CP-SAT (the choice between candidates, the final one) come out of
+    # the time limit too: timed on a first plan of this goal, CP-SAT's share is cut by what they will take.
+    predicting = bool(model.posterior and samples)
+    choosing = mode == "synergy" and predicting
+    prediction_cost = _PredictionCost()
 
     if mode == "synergy":
         base = _Builder(tasks, model, "baseline", time_unit)
@@ -521,6 +536,9 @@ def solve_goal(
             if search.cost(from_baseline) <= search.cost(initial):
                 initial, seed_name = from_baseline, "baseline"
         info["seed"] = seed_name
+        first = search.decode(initial) if predicting else None
+        if first is not None:
+            prediction_cost = _PredictionCost.timed(plan_of(first), model, seed)
         budget = time_limit * search_fraction - (time.monotonic() - t0)
         best_cand, best_cost = search.run(initial, budget)
         decoded = search.decode(best_cand)
@@ -531,7 +549,7 @@ def solve_goal(
         info["search_evaluations"] = search.evaluations
         # Building and presolving the coupled model takes roughly 1e-4 s per task pair: skip CP-SAT
         # when the time left could not even cover that (the search result is returned).
-        if time_limit - (time.monotonic() - t0) > 2e-4 * len(tasks) ** 2:
+        if time_limit - prediction_cost.reserve(samples, choosing) - (time.monotonic() - t0) > 2e-4 * len(tasks) ** 2:
             builder = _Builder(tasks, model, mode, time_unit)
             info["hint_complete"] = builder.complete_hint(decoded.assignment, decoded.t_start, decoded.t_end)
         else:
@@ -539,32 +557,30 @@ def solve_goal(
     else:
         builder = _Builder(tasks, planning, mode, time_unit, pairs)
         decoded = None
+        if predicting:  # a greedy schedule of this goal, to time its prediction on
+            greedy = SequenceSearch(tasks, planning, seed=seed)
+            first = greedy.decode(greedy.greedy_candidate())
+            if first is not None:
+                prediction_cost = _PredictionCost.timed(plan_of(first), model, seed)
 
     if builder is not None:
-        remaining = time_limit - (time.monotonic() - t0)
+        remaining = time_limit - prediction_cost.reserve(samples, choosing) - (time.monotonic() - t0)
         solver, status = _run(builder, remaining, num_workers, seed, log)
         separations = [(tasks[i].id, tasks[j].id) for i, a, j, b in builder.separations]
     else:
         solver, status, separations = None, cp_model.UNKNOWN, []
-    recipe = recipe or new_recipe_id()
     candidates: list[tuple[float, Plan, str]] = []
     if status in _STATUS:
         assignment, starts, ends = builder.extract(solver)
         planned = _planned_tasks(tasks, assignment, starts, ends, separations, keep_waits=builder.coupled)
         plan = Plan(tasks=planned, recipe=recipe, cell=cell)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "cp-sat"))
-    def plan_of(d: Decoded) -> Plan:
-        rows = [PlannedTask(id=t.id, name=t.options[d.assignment[t.id]], agent=d.assignment[t.id],
-                            precedence=d.precedence[t.id], t_start_planned=d.t_start[t.id], t_end_planned=d.t_end[t.id])
-                for t in sorted(tasks, key=lambda t: (d.t_start[t.id], index[t.id]))]
-        return Plan(tasks=rows, recipe=recipe, cell=cell)
-
     if decoded is not None:
         plan = plan_of(decoded)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "search"))
     if not candidates:
         raise PlanningError(_failure(status, mode, time_limit))
-    if mode == "synergy" and model.posterior and samples:
+    if choosing:
         # With a posterior the mean over its Monte Carlo runs decides (the point model's best plan can be
         # fragile: a near miss of a stop in the point model is a stop in part of the runs), with the
         # baseline plan as one more candidate, so a synergy plan is never predicted slower than it.
@@ -577,7 +593,15 @@ def solve_goal(
             alt = search.decode(cand)
             if alt is not None:
                 candidates.append((cost, plan_of(alt), f"search-{k + 1}"))
-        means = [predict(p, model, samples=SELECTION_SAMPLES, seed=seed).mean for _, p, _ in candidates]
+        # as many as the time left allows, the final prediction's kept (in this order: CP-SAT's, the search's
+        # best, the baseline, the search's next-best)
+        deadline = t0 + time_limit - prediction_cost(samples)
+        means = []
+        for _, p, _ in candidates:
+            if means and time.monotonic() + prediction_cost(SELECTION_SAMPLES) > deadline:
+                break
+            means.append(predict(p, model, samples=SELECTION_SAMPLES, seed=seed).mean)
+        candidates = candidates[:len(means)]
         info["candidates"] = {src: round(m, 4) for (_, _, src), m in zip(candidates, means)}
         predicted, plan, source = candidates[min(range(len(candidates)), key=means.__getitem__)]
     else:
@@ -596,7 +620,6 @@ def solve_goal(
         "objective": round(objective, 4),
         "bound": round(bound, 4),
         "gap": round(max(0.0, objective - bound) / objective, 6) if objective > 0 else 0.0,
-        "solve_time": round(time.monotonic() - t0, 3),
         "status": status_name,
         "time_unit": time_unit,
         "source": source,
@@ -609,7 +632,33 @@ def solve_goal(
     prediction = predict(plan, model, samples=samples, seed=seed) if samples else None
     if prediction is not None:
         plan.planner["prediction"] = prediction.to_dict()
+    plan.planner["solve_time"] = round(time.monotonic() - t0, 3)  # the whole call's
     return plan
+
+
+class _PredictionCost:
+    """s that predict() takes on plans of a goal: fixed + per_sample·samples (nothing before it is timed)."""
+
+    def __init__(self, fixed: float = 0.0, per_sample: float = 0.0):
+        self.fixed, self.per_sample = fixed, per_sample
+
+    @classmethod
+    def timed(cls, plan: Plan, model: CellModel, seed: int) -> "_PredictionCost":
+        took = []
+        for n in TIMING_SAMPLES:
+            t = time.monotonic()
+            predict(plan, model, samples=n, seed=seed)
+            took.append(time.monotonic() - t)
+        (n0, n1), (c0, c1) = TIMING_SAMPLES, took
+        per_sample = max(c1 - c0, 0.0) / (n1 - n0)
+        return cls(max(c0 - n0 * per_sample, 0.0), per_sample)
+
+    def __call__(self, samples: int) -> float:
+        return self.fixed + self.per_sample * samples
+
+    def reserve(self, samples: int, choosing: bool) -> float:
+        """s the predictions after CP-SAT take: the final one, and with a choice each candidate's."""
+        return self(samples) + (ALTERNATIVES + 3) * self(SELECTION_SAMPLES) * choosing
 
 
 def _failure(status: int, mode: str, time_limit: float) -> str:

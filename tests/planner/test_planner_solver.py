@@ -163,6 +163,28 @@ def test_mosaic_synergy_beats_the_authors_synergistic_plan(data_dir, mosaic_goal
     assert report["ours synergy"] < report["ours baseline"]
 
 
+def test_the_time_limit_bounds_the_whole_call_with_its_predictions(data_dir, mosaic_goal):
+    """With the cell model a synergy solve ends in predictions: each candidate plan's mean decides, then
+    the chosen plan's interval. They are timed on a first plan and cut from CP-SAT's time and from the
+    candidates scored, so the time limit bounds the whole call; solve_time says what it took (before:
+    3.8-4.1 s of wall time for a 2 s limit, the predictions left out of solve_time)."""
+    import time
+
+    from services.planner.model import CellModel
+    from services.runtime import extjson
+    from services.statistics import fit
+
+    fitted = fit(extjson.read_documents(data_dir / "task_results.json"), "robust")
+    model = CellModel.from_cell_model(fitted.cell_model, fitted.task_durations)
+    t = time.monotonic()
+    plan = solve_goal(mosaic_goal, model, "synergy", time_limit=2)
+    wall = time.monotonic() - t
+    print(f"2 s limit: {wall:.2f} s of wall time, {len(plan.planner['candidates'])} candidates scored")
+    assert wall <= 2.5 and plan.planner["solve_time"] == pytest.approx(wall, abs=0.05)
+    assert plan.planner["prediction"]["samples"] == 1000 and len(plan.planner["candidates"]) >= 1
+    assert plan.planner["source"] in plan.planner["candidates"]
+
+
 def test_plan_matches_the_plan_schema(toy):
     schemas = pytest.importorskip("services.runtime.schemas")
     props, model = toy
