@@ -519,16 +519,20 @@ def solve_goal(
     # the time limit too: timed on a first plan of this goal, CP-SAT's share is cut by what they will take.
     predicting = bool(model.posterior and samples)
     choosing = mode == "synergy" and predicting
-    prediction_cost = _PredictionCost()
+    # the synergy mode's search; in the other modes only for a greedy plan to time the prediction on
+    search = SequenceSearch(tasks, model if mode == "synergy" else planning, seed=seed) \
+        if mode == "synergy" or predicting else None
+    greedy = search.greedy_candidate() if search is not None else None
+    first = search.decode(greedy) if predicting else None
+    prediction_cost = _PredictionCost.timed(plan_of(first), model, seed) if first is not None else _PredictionCost()
 
     if mode == "synergy":
         base = _Builder(tasks, model, "baseline", time_unit)
         solver, status = _run(base, time_limit * baseline_fraction, num_workers, seed, log)
-        search = SequenceSearch(tasks, model, seed=seed)
-        if model.posterior and samples:
+        if choosing:
             search.elite_size = ALTERNATIVES  # alternatives for the choice under the posterior (below)
             search.drift = SEARCH_DRIFT       # and schedules with margins (search.cost)
-        initial, seed_name = search.greedy_candidate(), "greedy"
+        initial, seed_name = greedy, "greedy"
         if status in _STATUS:  # the baseline plan is the usual seed; the greedy one if it came too late
             assignment, starts, ends = base.extract(solver)
             baseline_plan = Plan(tasks=_planned_tasks(tasks, assignment, starts, ends, keep_waits=False), cell=cell)
@@ -536,9 +540,6 @@ def solve_goal(
             if search.cost(from_baseline) <= search.cost(initial):
                 initial, seed_name = from_baseline, "baseline"
         info["seed"] = seed_name
-        first = search.decode(initial) if predicting else None
-        if first is not None:
-            prediction_cost = _PredictionCost.timed(plan_of(first), model, seed)
         budget = time_limit * search_fraction - (time.monotonic() - t0)
         best_cand, best_cost = search.run(initial, budget)
         decoded = search.decode(best_cand)
@@ -557,11 +558,6 @@ def solve_goal(
     else:
         builder = _Builder(tasks, planning, mode, time_unit, pairs)
         decoded = None
-        if predicting:  # a greedy schedule of this goal, to time its prediction on
-            greedy = SequenceSearch(tasks, planning, seed=seed)
-            first = greedy.decode(greedy.greedy_candidate())
-            if first is not None:
-                prediction_cost = _PredictionCost.timed(plan_of(first), model, seed)
 
     if builder is not None:
         remaining = time_limit - prediction_cost.reserve(samples, choosing) - (time.monotonic() - t0)
@@ -658,7 +654,7 @@ class _PredictionCost:
 
     def reserve(self, samples: int, choosing: bool) -> float:
         """s the predictions after CP-SAT take: the final one, and with a choice each candidate's."""
-        return self(samples) + (ALTERNATIVES + 3) * self(SELECTION_SAMPLES) * choosing
+        return self(samples) + (ALTERNATIVES + 3) * self(SELECTION_SAMPLES) * choosing  # + CP-SAT's, search's, baseline
 
 
 def _failure(status: int, mode: str, time_limit: float) -> str:

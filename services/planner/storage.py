@@ -33,20 +33,21 @@ def load_model(store: st.Store, cell: str | None = None, source: str = DEFAULT_M
     PlanningError when it has no durations yet."""
     if source not in MODEL_SOURCES:
         raise PlanningError(f"unknown model {source!r}; expected one of {', '.join(MODEL_SOURCES)}")
-    if source == "cell_model":
-        docs, durations, missing = _whole_cell_model(store, cell)
-        if any(d.get("nominal") for d in docs) and not missing:
-            return CellModel.from_cell_model(docs, durations)
-    model = _paper_model(store, cell)
-    if source == "cell_model":
-        why = (f"the stored cell model lacks {', '.join(f'{a}:{n}' for a, n in sorted(missing)[:5])}, which have "
-               f"durations" if missing else "no cell model in the store yet")
-        model.warnings.append(f"{why} (the statistics service writes it from the stored results): planned with the "
-                              f"paper's durations and synergies")
+    if source == "paper":
+        return _paper_model(store, cell)
+    docs, durations, missing = _whole_cell_model(store, cell)
+    if any(d.get("nominal") for d in docs) and not missing:
+        return CellModel.from_cell_model(docs, durations)
+    model = _paper_model(store, cell, durations)
+    why = (f"the stored cell model lacks {', '.join(f'{a}:{n}' for a, n in sorted(missing)[:5])}, which have "
+           f"durations" if missing else "no cell model in the store yet")
+    model.warnings.append(f"{why} (the statistics service writes it from the stored results): planned with the "
+                          f"paper's durations and synergies")
     return model
 
 
-WHOLE_READS, READ_PAUSE = 6, 0.2  # s: a write of the cell model takes a fraction of a second
+WHOLE_READS = 6    # reads of the cell model at most, READ_PAUSE s apart: a write of it takes a fraction of a second
+READ_PAUSE = 0.2
 
 
 def _whole_cell_model(store: st.Store, cell: str | None):
@@ -55,21 +56,23 @@ def _whole_cell_model(store: st.Store, cell: str | None):
     one by one, so a read meanwhile sees part of a write: the first write's documents so far (a goal's
     task missing: the planner refused the goal), or two fits' stamps. Read again until the model covers
     the durations, from one fit."""
-    for _ in range(WHOLE_READS):
+    for attempt in range(WHOLE_READS):
         docs = cell_model.find(store, cell, bare=True)
         durations = task_durations.find(store, cell, bare=True)
         if not docs:
             return docs, durations, set()
         missing = ({(d.get("agent"), d.get("name")) for d in durations if d.get("expected_duration") is not None}
                    - {(d.get("agent"), d.get("name")) for d in docs if d.get("nominal")})
-        if not missing and len({d.get("results") for d in docs}) == 1:
+        if (not missing and len({d.get("results") for d in docs}) == 1) or attempt == WHOLE_READS - 1:
             break
         time.sleep(READ_PAUSE)
     return docs, durations, missing
 
 
-def _paper_model(store: st.Store, cell: str | None) -> CellModel:
-    durations = task_durations.find(store, cell, bare=True)
+def _paper_model(store: st.Store, cell: str | None, durations: list[dict] | None = None) -> CellModel:
+    """durations: the cell's task_durations if just read."""
+    if durations is None:
+        durations = task_durations.find(store, cell, bare=True)
     if not durations:
         raise PlanningError(f"no task durations in the store for cell {cell or store.cfg.cell!r}: import them "
                             f"(hrc import) or learn them (hrc experiment learn)")
