@@ -245,10 +245,26 @@ func TestWritesSerialisedReadsConcurrent(t *testing.T) {
 	up := newFakeUpstream(t, 15*time.Millisecond)
 	_, addr := startProxy(t, up.ln.Addr().String())
 
-	concurrentClients(t, addr, 6, func(client int, c net.Conn, r *bufio.Reader) {
+	// The writes first, then every client's reads at once. A read right after each write never
+	// overlapped another but by chance: the serialised writes pace the clients one write apart, and a
+	// read takes as long as a write (it failed 8 of 10 runs on an idle machine).
+	const clients = 6
+	var written sync.WaitGroup
+	written.Add(clients)
+	concurrentClients(t, addr, clients, func(client int, c net.Conn, r *bufio.Reader) {
 		for i := 0; i < 4; i++ {
-			roundTrip(t, c, r, int32(client*100+i*2), "update")
-			roundTrip(t, c, r, int32(client*100+i*2+1), "find")
+			roundTrip(t, c, r, int32(client*100+i), "update")
+		}
+		written.Done()
+		all := make(chan struct{})
+		go func() { written.Wait(); close(all) }()
+		select {
+		case <-all:
+		case <-time.After(5 * time.Second):
+			t.Error("the other clients did not finish their writes")
+		}
+		for i := 0; i < 4; i++ {
+			roundTrip(t, c, r, int32(client*100+50+i), "find")
 		}
 	})
 	if got := up.maxWrites.Load(); got != 1 {
