@@ -61,90 +61,78 @@ def _number(value: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _residuals(values: Any, agent: str, name: str) -> np.ndarray | None:
-    """A cell model document's outlier_residuals (sorted quantiles, s), None when there are none."""
-    if not values:
-        return None
+def _quantiles(values: Any, shape: tuple[int, ...], what: str, agent: str, name: str) -> np.ndarray:
+    """A flat list of residual quantiles (s) as an array of `shape`, each last-axis row increasing."""
     try:
-        q = np.asarray(values, dtype=float)
+        q = np.asarray(values, dtype=float).reshape(shape)
     except (TypeError, ValueError):
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_residuals must be numbers") from None
-    if q.ndim != 1 or not np.isfinite(q).all() or (np.diff(q) < 0).any():
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_residuals must be increasing quantiles")
+        raise PlanningError(f"cell model ({agent}, {name}): {what} must hold one number per residual_offsets and "
+                            "quantile of residuals") from None
+    if not np.isfinite(q).all() or (np.diff(q, axis=-1) < 0).any():
+        raise PlanningError(f"cell model ({agent}, {name}): {what} must be increasing quantiles")
     return q
 
 
-def _offset_shares(doc: Mapping[str, Any], values: list[Any], agent: str, name: str
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | tuple[None, None, None]:
-    """The document's outlier_offsets, its synergies' outlier_share_by_offset as (columns, size
-    classes, offsets) probabilities and outlier_share_alone per class (None if the document has
-    none); all None when the offsets or shares are missing (an older document: the task's
-    outlier_share stands for all contexts). A document without outlier_size_classes has one class."""
-    offsets, classes, alone = doc.get("outlier_offsets"), doc.get("outlier_size_classes", 1), doc.get("outlier_share_alone")
-    if not offsets or any(v is None for v in values):
-        return None, None, None
-    if isinstance(classes, bool) or not isinstance(classes, int) or classes < 1:
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_size_classes must be a positive integer")
+def _context_residuals(doc: Mapping[str, Any], syn: list[Mapping[str, Any]], agent: str, name: str
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The document's residual_offsets, residuals, residuals_alone and its synergies'
+    residuals_by_offset as (columns, offsets, quantiles); None for a document without them (a fit of
+    before they were kept: the prediction draws the narrow noise instead)."""
+    overall = doc.get("residuals")
+    if not overall:
+        return None
+    overall = _quantiles(overall, (-1,), "residuals", agent, name)
     try:
-        grid = np.asarray(offsets, dtype=float)
-        shares = np.array(values, dtype=float).reshape(len(values), classes, grid.size)
+        grid = np.asarray(doc.get("residual_offsets") or [], dtype=float)
     except (TypeError, ValueError):
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_share_by_offset must hold one number per "
-                            "outlier_offsets and size class") from None
-    if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
-        raise PlanningError(f"cell model ({agent}, {name}): outlier_offsets must be increasing numbers")
-    if alone is None or alone == []:
-        alone = None
-    else:   # an older document's is one number
-        try:
-            alone = np.atleast_1d(np.asarray(alone, dtype=float))
-            if alone.shape != (classes,):
-                raise ValueError
-        except (TypeError, ValueError):
-            raise PlanningError(f"cell model ({agent}, {name}): outlier_share_alone must hold one number per size "
-                                "class") from None
-    if not np.all((shares >= 0) & (shares <= 1)) or (alone is not None and not np.all((alone >= 0) & (alone <= 1))):
-        raise PlanningError(f"cell model ({agent}, {name}): outlier shares must be probabilities in [0, 1]")
-    return grid, shares, alone
+        grid = np.zeros(0)
+    if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any() or (syn and not grid.size):
+        raise PlanningError(f"cell model ({agent}, {name}): residual_offsets must be increasing numbers")
+    alone = _quantiles(doc.get("residuals_alone"), overall.shape, "residuals_alone", agent, name)
+    by_offset = np.empty((len(syn), grid.size, overall.size))
+    for c, x in enumerate(syn):
+        by_offset[c] = _quantiles(x.get("residuals_by_offset"), by_offset.shape[1:], "residuals_by_offset", agent, name)
+    return grid, overall, alone, by_offset
 
 
 @dataclass
 class TaskPosterior:
     """One task's posterior from the cell model: (log W, log s_1..p) ~ N(mean, cov) jointly; one
-    execution's work is W + N(0, spread²) and the time the others cost it varies by loss_cv; with
-    probability outlier_share it is a gross one instead, W + a residual from outlier_residuals (the
-    quantiles of the wide part's residuals, s), its size class (an equal part of their levels) with
-    the class's share in the execution's context."""
+    execution's work is W plus a residual drawn from the quantiles of the learning rows' residuals in
+    its context (`residual_quantiles`); without them (an older document) W + N(0, spread²) and the
+    time the others cost it varies by loss_cv."""
 
     columns: list[tuple[str, str]]   # (concurrent agent, concurrent task) of each s, in order
     mean: np.ndarray                 # log W, then per column its s (or its four phase pairs' s), in log
     cov: np.ndarray
     spread: float = 0.0
     loss_cv: float = 0.0
-    outlier_share: float = 0.0
-    outlier_scale: float = 1.0
-    outlier_residuals: np.ndarray | None = None
-    outlier_offsets: np.ndarray | None = None         # s: the other task's start minus this one's
-    outlier_share_by_offset: np.ndarray | None = None  # (columns, size classes, offsets): the share beside that task there
-    alone_outlier_share: np.ndarray | None = None     # (size classes,): while the others are idle
+    residual_offsets: np.ndarray | None = None      # s: the other task's start minus this one's
+    residuals: np.ndarray | None = None             # quantiles of all the rows' residuals (s)
+    residuals_alone: np.ndarray | None = None       # of their time while the others are idle
+    residuals_by_offset: np.ndarray | None = None   # (columns, offsets, quantiles): beside that task there
 
-    def gross_probability(self, beside: list[tuple[int, float, float]], unknown: float = 0.0) -> np.ndarray:
-        """Per size class, the probability that an execution is a gross one of that class, given what
-        runs beside it: (column, offset of that task's start from this one's, fraction of this one's
-        time they overlap) per concurrent task the model has a column for, and the fraction beside
-        tasks it has none for (`unknown`, counted at outlier_share); the rest of its time is alone."""
-        if self.outlier_share_by_offset is None:
-            return np.array([self.outlier_share])
-        classes = self.outlier_share_by_offset.shape[1]
-        even = np.full(classes, self.outlier_share / classes)
-        share_alone = even if self.alone_outlier_share is None else self.alone_outlier_share
-        p = unknown * even
-        for col, offset, fraction in beside:
-            p = p + fraction * np.array([np.interp(offset, self.outlier_offsets, by_offset)
-                                         for by_offset in self.outlier_share_by_offset[col]])
-        alone = max(0.0, 1.0 - sum(f for _, _, f in beside) - unknown)
-        p = p + alone * share_alone
-        return p / max(1.0, p.sum())
+    def residual_quantiles(self, beside: list[tuple[int, float, float]], unknown: float = 0.0
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """The contexts of one execution as (quantiles (k, levels), weights (k,), summing to 1), given
+        what runs beside it: (column, offset of that task's start from this one's, fraction of this
+        one's time they overlap) per concurrent task the model has a column for, and the fraction
+        beside tasks it has none for (`unknown`: all the rows' residuals); the rest of its time is
+        alone."""
+        assert self.residuals is not None and self.residuals_by_offset is not None
+        grid = self.residual_offsets
+        rows, weights = [], []
+        for col, offset, fraction in beside:   # linear between the two offsets around it, the end one beyond
+            x = min(max(offset, grid[0]), grid[-1])
+            i = int(np.clip(np.searchsorted(grid, x), 1, grid.size - 1)) if grid.size > 1 else 0
+            t = (x - grid[i - 1]) / (grid[i] - grid[i - 1]) if grid.size > 1 else 1.0
+            table = self.residuals_by_offset[col]
+            rows.append((1.0 - t) * table[i - 1] + t * table[i])
+            weights.append(fraction)
+        rows += [self.residuals, self.residuals_alone]
+        weights += [unknown, max(0.0, 1.0 - sum(weights) - unknown)]
+        w = np.asarray(weights)
+        return np.asarray(rows), w / w.sum() if w.sum() > 0 else np.r_[np.zeros(len(beside) + 1), 1.0]
 
 
 @dataclass
@@ -257,15 +245,12 @@ class CellModel:
                 if mean.shape != (per * len(syn) + 1,) or cov.shape != (mean.size ** 2,) or not np.isfinite(cov).all():
                     raise PlanningError(f"cell model ({agent}, {name}): posterior does not match its synergies")
                 cov = cov.reshape(mean.size, mean.size)
-                offsets, by_offset, alone = _offset_shares(doc, [s.get("outlier_share_by_offset") for s in syn],
-                                                           agent, name)
+                context = _context_residuals(doc, syn, agent, name)
+                grid, overall, alone, by_offset = context if context is not None else (None,) * 4
                 posterior[(agent, name)] = TaskPosterior(
                     columns=[(s["concurrent_agent"], s["concurrent_skill"]) for s in syn], mean=mean, cov=cov,
                     spread=float(doc.get("spread") or 0.0), loss_cv=float(doc.get("loss_cv") or 0.0),
-                    outlier_share=float(doc.get("outlier_share") or 0.0),
-                    outlier_scale=float(doc.get("outlier_scale") or 1.0),
-                    outlier_residuals=_residuals(doc.get("outlier_residuals"), agent, name),
-                    outlier_offsets=offsets, outlier_share_by_offset=by_offset, alone_outlier_share=alone)
+                    residual_offsets=grid, residuals=overall, residuals_alone=alone, residuals_by_offset=by_offset)
         if not durations:
             raise PlanningError("the cell model has no task with a nominal duration yet")
         model = cls.from_documents([{"agent": a, "name": n, "expected_duration": d} for (a, n), d in durations.items()],

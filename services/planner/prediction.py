@@ -2,31 +2,26 @@
 
 Each sample draws, for every (agent, task) with a posterior in the cell model, its nominal duration
 W and synergies s jointly from the Laplace posterior (they are correlated: a task seldom done alone
-is known by W·s better than by either), then for every plan task one execution: work W + N(0, σ²)
-plus N(0, ω²) per second it runs beside another agent's task. The evaluator runs the plan ASAP with
-those durations (the cell model's phases included); the samples' mean is the predicted mean makespan
-and their 5 % and 95 % quantiles the 90 % interval for one run.
+is known by W·s better than by either), then for every plan task one execution: work W plus a
+residual drawn from what the learning executions added to their nominal work in the same context
+(the cell model's residual quantiles beside each task by the offset between the two starts, and
+alone): a context by the share of the execution's time it covers in the point run, then one of its
+quantiles, each as likely. The evaluator runs the plan ASAP with those durations (the cell model's
+phases included); the samples' mean is the predicted mean makespan and their 5 % and 95 % quantiles
+the 90 % interval for one run.
 
-The contamination part of the cell model (a share ε of executions c times wider) is what made the fit
-robust to gross outliers: dropped parts, protective stops the model's phases cannot place. They are
-part of what the cell does, so each execution is a gross one with some probability, its work then W
-plus a residual drawn from the wide part's own (`outlier_residuals`: quantiles of the rows' residuals,
-each weighted by its probability of being there, so a draw with probability ε is that part itself).
-Leaving them out predicted the simulated cell's synergy plan 14 % short (bench/bench_plan_prediction.py
-on a stack's learning results: 69.2 s predicted, 80.6 s executed; with them 75.5 s). The probability
-is the plan's own: the fit's share of gross executions beside each task by the offset between the
-two starts, and alone (`outlier_share_by_offset`, `outlier_share_alone`), read at the point run's
-offsets and weighted by its overlaps. One ε for every context drew the stops of the learning plans'
-risky pairings into plans without them (on a stack's learning results, seed 1, a baseline plan's
-predicted std was 7.45 s against 2.60 s executed, 2.7 s without gross draws), and so did shares by
-phase pair: a stop is a cliff in the offset (sim seed 3: the synergy plan predicted 73.9 s against
-68.5 s executed). The shares are kept per size class (a quarter of the residuals' levels each), so a
-context draws the sizes it met: on a stack's learning plans (seed 0) the robot's pick_orange was slowed
-2-3 s beside the human's place_blue and stopped 13-15 s beside its pick_blue, one distribution for
-both. A context's mix of sizes is shrunk to its task's (statistics' GROSS_SIZE_PRIOR_ROWS): its own
-alone, often one or two gross executions, let the planner pick a mosaic36 plan whose stops it hid
-(103.31 s predicted, 107.95 ± 8.33 s executed; with the shrinkage the plan chosen ran 102.18 ± 1.41 s).
-`gross_share` says how likely a run has at least one: 1 - Π_k (1 - p_k), p_k the sum of task k's classes.
+Why the residuals by context. The fit's noise (a spread, and a contamination mixture that keeps it
+robust to dropped parts and protective stops) is one distribution for every context, but a stop is a
+cliff in the offset between the two starts (sim seed 3: the robot's pick_orange stopped in 3 of 4
+executions whose human pick_blue began 2-4 s earlier, in none of 15 that began together). Drawn with
+the fit's share of gross executions, or with that share by offset shrunk to the task's, the stops of
+the learning plans' risky pairings went into plans that keep clear of them: on four stacks' mosaic-24
+comparisons the 90 % intervals of three of the four plans held every one of 30 executed runs (seed 1:
+synergy plan 68.50 [65.31, 78.93] s predicted, 67.54 ± 1.30 [65.32, 70.41] s executed). Drawn from the
+rows of their own context, the same plans' intervals were [65.25, 72.44] s, and on held-out learning
+plans (5 folds of 40/10 plans, two stacks) 92 % and 94 % of the runs fell inside (the old draws:
+94 % and 96 %). A document without residuals (a fit of before) draws W + N(0, spread²) plus N(0,
+loss_cv²) per second beside another agent's task.
 Without a posterior (paper values) only the point prediction exists.
 
 Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.
@@ -56,12 +51,11 @@ class Prediction:
     level: float
     samples: int
     point: float
-    gross_share: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"mean": round(self.mean, 4), "std": round(self.std, 4),
                 "interval": [round(self.low, 4), round(self.high, 4)], "level": self.level,
-                "samples": self.samples, "point": round(self.point, 4), "gross_share": round(self.gross_share, 4)}
+                "samples": self.samples, "point": round(self.point, 4)}
 
 
 def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
@@ -69,16 +63,14 @@ def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
     return v * np.sqrt(np.maximum(w, 0.0))
 
 
-def _gross_probabilities(plan: Plan, task_keys: list[tuple[str, str]], task_post: list[TaskPosterior | None],
-                         start: list[float], end: list[float]) -> list[np.ndarray]:
-    """Per plan task and size class: the probability its execution is a gross one of that class, from
-    the model's gross shares beside each task by the offset between their starts, at the plan's own
-    offsets and overlaps (the point run's); none for a task the fit saw no gross execution of (there
-    is nothing to draw its residual from)."""
+def _contexts(plan: Plan, task_keys: list[tuple[str, str]], task_post: list[TaskPosterior | None],
+              start: list[float], end: list[float]) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """Per plan task, the residual quantiles of its contexts and their weights at the plan's own
+    offsets and overlaps (the point run's); None for a task without them."""
     agents = [t.agent for t in plan.tasks]
-    out = [np.zeros(0)] * len(plan.tasks)
+    out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(plan.tasks)
     for k, post in enumerate(task_post):
-        if post is None or post.outlier_residuals is None:
+        if post is None or post.residuals is None:
             continue
         col_of = {c: i for i, c in enumerate(post.columns)}
         beside, unknown = [], 0.0
@@ -92,7 +84,7 @@ def _gross_probabilities(plan: Plan, task_keys: list[tuple[str, str]], task_post
                 unknown += overlap / length
             else:
                 beside.append((c, start[m] - start[k], overlap / length))
-        out[k] = post.gross_probability(beside, unknown)
+        out[k] = post.residual_quantiles(beside, unknown)
     return out
 
 
@@ -141,20 +133,16 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     omega = np.array([p.loss_cv if p else 0.0 for p in task_post])
     noise = rng.standard_normal((samples, n_tasks))[:, by_id] * sigma
     extra = rng.standard_normal((samples, n_tasks))[:, by_id] * omega
-    share = _gross_probabilities(plan, [keys[u] for u in prep.node], task_post, start0, end0)
-    gross = 1.0 - float(np.prod([1.0 - p.sum() for p in share]))
-    gross_drawn = rng.random((samples, n_tasks))[:, by_id]
+    which_drawn = rng.random((samples, n_tasks))[:, by_id]
     level_drawn = rng.random((samples, n_tasks))[:, by_id]
-    is_gross = np.zeros((samples, n_tasks), dtype=bool)
-    for k, p in enumerate(share):
-        if p.sum() <= 0:
+    for k, context in enumerate(_contexts(plan, [keys[u] for u in prep.node], task_post, start0, end0)):
+        if context is None:
             continue
-        size = np.searchsorted(np.cumsum(p), gross_drawn[:, k], side="right")   # = p.size: not a gross one
-        is_gross[:, k] = size < p.size
-        q = task_post[k].outlier_residuals
-        residual = np.interp((size + level_drawn[:, k]) / p.size, np.linspace(0.0, 1.0, q.size), q)
-        noise[:, k] = np.where(is_gross[:, k], residual, noise[:, k])
-    extra = np.where(is_gross, 0.0, extra)   # a gross execution's residual is its whole excess
+        quantiles, weights = context   # a context by its weight, then one of its quantiles, each as likely
+        which = np.minimum(np.searchsorted(np.cumsum(weights), which_drawn[:, k], side="right"), weights.size - 1)
+        rank = np.minimum((level_drawn[:, k] * quantiles.shape[1]).astype(int), quantiles.shape[1] - 1)
+        noise[:, k] = quantiles[which, rank]
+        extra[:, k] = 0.0   # the residual is the execution's whole excess
     fixed = np.empty(n_nodes)   # d̂ of the nodes without a posterior
     fixed[prep.node] = prep.work
     makespans = np.empty(samples)
@@ -175,4 +163,4 @@ def predict(plan: Plan, model: CellModel, *, samples: int = DEFAULT_SAMPLES, lev
     tail = (1.0 - level) / 2.0
     low, high = np.quantile(makespans, [tail, 1.0 - tail])
     return Prediction(float(makespans.mean()), float(makespans.std(ddof=1)) if samples > 1 else 0.0, float(low),
-                      float(high), level, samples, float(point), gross)
+                      float(high), level, samples, float(point))

@@ -36,13 +36,12 @@ that has nothing to do with the pair: 3-5x the usual time) and c_i how much wide
 outlier is explained by the wide part at the price of log ε instead of pulling W_i and s. (The
 variance grows with T_e, not with the loss L_e: as a function of s it would let s buy variance for a
 task that is never seen alone; with the loss held at a first fit's, refits did not settle.)
-The wide part keeps the fit robust, but its executions are part of what the cell does: the rows more
-likely in it leave the quantiles of their residuals W_e - W_i (`outlier_residuals`), which the
-planner's prediction draws a gross execution from (the wide Gaussian is symmetric, its mean 0: it
-says how unusual, not how much longer), and the share of them beside each task by the offset between
-the two starts, and alone (`gross_shares`), which say how likely a plan's own pairings meet one. In the simulated
-cell the fit puts 2-26 % of the robot's executions there, among them protective stops that the two
-phases cannot place.
+The wide part keeps the fit robust (in the simulated cell it takes 2-26 % of the robot's executions,
+among them protective stops that the two phases cannot place), but what the cell does to an
+execution beyond the law is a matter of context: the rows' residuals W_e - W_i at the MAP are kept
+as quantiles by the other task and the offset between the two starts, and alone
+(`context_residuals`), and the planner's prediction draws a plan's executions from them at its own
+offsets.
 
 Likelihood of the observed end times (as in rate.py): the map from works to end times is
 triangular in time with dW_e/dt_end = ρ at e's end, so
@@ -105,12 +104,10 @@ PHASE_SCALE = 0.05                          # Cauchy scale of a phase pair's log
 N_SCALARS = 5                               # per task besides θ: log W, log σ, log ω, logit ε, κ
 COARSE_ROWS = 20_000                        # a fit of more rows finds its MAP on this many first
 COARSE_MIN_TASK_ROWS = 200                  # a task's subsample has at least this many rows (else all)
-GROSS_PRIOR_ROWS = 5.0                      # rows' worth of the task's ε each context's gross share starts from
-GROSS_SIZE_PRIOR_ROWS = 2.0                 # gross rows' worth of the task's mix of sizes each context's starts from
-OUTLIER_OFFSETS = np.arange(-12.0, 12.01, 0.5)  # s, the other task's start minus this one's: where gross shares are kept
-OUTLIER_BANDWIDTH = 0.5                     # s: the kernel that spreads a pair's weight over those offsets
-RESIDUAL_QUANTILES = np.linspace(0.0, 1.0, 21)  # of the outliers' residuals, stored for the planner's prediction
-OUTLIER_SIZE_CLASSES = 4                    # equal parts of those residuals' levels, each with its shares by context
+CONTEXT_OFFSETS = np.arange(-12.0, 12.01, 0.5)  # s, the other task's start minus this one's: where residuals are kept
+CONTEXT_BANDWIDTH = 0.5                     # s: the kernel that spreads a pair's weight over those offsets
+CONTEXT_PRIOR_ROWS = 3.0                    # rows' worth of the task's whole residuals each context starts from
+RESIDUAL_LEVELS = (np.arange(41) + 0.5) / 41    # the quantiles stored: each stands for 1/41 of the executions
 
 TaskKey = tuple[str, str]
 
@@ -128,11 +125,10 @@ class TaskFit:
     outliers: int                    # rows more likely in the wide part than in the narrow one
     split: float                     # s from the start where this task's second phase begins
     split_fraction: float            # the same as a fraction of its durations' first quartile (select_splits)
-    outlier_residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # quantiles (RESIDUAL_QUANTILES)
-    # of the rows' W_e - W weighted by their wide part's probability (wide_residuals)
-    outlier_share_by_offset: np.ndarray = field(  # gross_shares: (columns, size classes, offsets)
-        default_factory=lambda: np.zeros((0, OUTLIER_SIZE_CLASSES, OUTLIER_OFFSETS.size)))
-    alone_outlier_share: np.ndarray = field(default_factory=lambda: np.zeros(OUTLIER_SIZE_CLASSES))  # while alone
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))   # context_residuals: (RESIDUAL_LEVELS,)
+    residuals_by_offset: np.ndarray = field(   # (columns, CONTEXT_OFFSETS, RESIDUAL_LEVELS)
+        default_factory=lambda: np.zeros((0, CONTEXT_OFFSETS.size, RESIDUAL_LEVELS.size)))
+    residuals_alone: np.ndarray = field(default_factory=lambda: np.zeros(0))   # while the others are idle
 
     @property
     def q(self) -> int:
@@ -654,8 +650,6 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
     out: dict[int, TaskFit] = {}
     for t, code in enumerate(codes):
         rows = stack.row_slices[t]
-        wide = narrow[rows] < 0.5
-        share = 1.0 - narrow[rows]
         q = int(stack.ps[t])
         p = q // (1 + PHASES)
         trans = np.zeros((1 + PHASES * p, q + N_SCALARS))   # (log W, log s of the cells) from the local parameters
@@ -664,86 +658,69 @@ def _fit_tasks(table: ResultTable, pairs: OverlapPairs, outliers: bool, seed: in
             trans[1:, :q] = -np.hstack([np.kron(np.eye(p), np.ones((PHASES, 1))), np.eye(PHASES * p)])
         fit = TaskFit(columns=columns[t], x=x[stack.local[t]].copy(), local_cov=covs[t],
                       cov=trans @ covs[t] @ trans.T, rows=designs[t].n,
-                      outliers=int(wide.sum()), split=float(split[code]), split_fraction=float(fraction[code]),
-                      outlier_residuals=wide_residuals(residual[rows], share))
-        fit.outlier_share_by_offset, fit.alone_outlier_share = gross_shares(
-            table, pairs, designs[t], column_codes[t], share, size_classes(residual[rows], share), fit.outlier_share)
+                      outliers=int((narrow[rows] < 0.5).sum()), split=float(split[code]),
+                      split_fraction=float(fraction[code]))
+        fit.residuals, fit.residuals_by_offset, fit.residuals_alone = context_residuals(
+            table, pairs, designs[t], column_codes[t], residual[rows])
         out[code] = fit
     return out
 
 
-def wide_residuals(residual: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """The quantiles (RESIDUAL_QUANTILES) of the wide part's residuals: every row weighted by how likely
-    it is there (ε is their mean, up to its prior), so a draw with probability ε from them is the
-    mixture's own wide part. The rows more likely there alone made every gross draw of a task a stop
-    where its ε was mostly rows a few σ out: the human's pick_blue in 50 random plans of the simulated
-    cell (seed 0) had one 15.4 s stop in 100 rows and ε 0.022, so 2.2 stops were drawn per 100
-    executions. Empty without weight."""
-    if residual.size == 0 or share.sum() <= 0.0:
-        return np.zeros(0)
-    return np.quantile(residual, RESIDUAL_QUANTILES, weights=share, method="inverted_cdf")
+def weighted_quantiles(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per row of weights (k, n): the RESIDUAL_LEVELS quantiles of values under those weights (the
+    smallest value whose cumulative weight reaches the level)."""
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(weights[:, order], axis=1)
+    out = np.empty((weights.shape[0], RESIDUAL_LEVELS.size))
+    for k in range(weights.shape[0]):
+        idx = np.searchsorted(cum[k], RESIDUAL_LEVELS * cum[k, -1], side="left")
+        out[k] = values[order[np.minimum(idx, values.size - 1)]]
+    return out
 
 
-def size_classes(residual: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """Per row, its wide-part size class: which of OUTLIER_SIZE_CLASSES equal parts of the levels of
-    wide_residuals (the rows' weighted ranks, smallest residuals first) its residual falls in."""
-    order = np.argsort(residual, kind="stable")
-    w = share[order]
-    level = np.empty(residual.size)
-    level[order] = (np.cumsum(w) - 0.5 * w) / max(w.sum(), 1e-300)
-    return np.minimum((level * OUTLIER_SIZE_CLASSES).astype(int), OUTLIER_SIZE_CLASSES - 1)
+def context_residuals(table: ResultTable, pairs: OverlapPairs, design: _Design, col_codes: list[int],
+                      residual: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What one execution adds to its task's nominal work in each context: quantiles (RESIDUAL_LEVELS)
+    of the rows' residuals W_e - W, all rows alike; per column and offset (p, CONTEXT_OFFSETS,
+    levels) those of the rows beside an execution of that task which started that long after
+    theirs (each pair weighted by the fraction of the row's time it overlaps, spread over the offsets
+    by a Gaussian kernel of CONTEXT_BANDWIDTH); and those of the rows' time while the others were
+    idle. Every context starts from CONTEXT_PRIOR_ROWS rows' worth of the task's whole residuals.
 
-
-def gross_shares(table: ResultTable, pairs: OverlapPairs, design: _Design, col_codes: list[int],
-                 wide: np.ndarray, size: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where the gross executions happen, per size class: from the rows' probability of the wide part
-    (wide), their size classes (size_classes) and the task's ε (share), per column, class and offset
-    (p, OUTLIER_SIZE_CLASSES, OUTLIER_OFFSETS) the share of the wide part among the rows beside an
-    execution of that task which started that long after theirs (each pair weighted by the fraction
-    of the row's time it overlaps, spread over the offsets by a Gaussian kernel of OUTLIER_BANDWIDTH),
-    and per class the same for the rows' time while the others were idle; each shrunk to the task's
-    (_shrunk). In the simulated cell a protective stop is a cliff in the two tasks' offset: the
-    robot's pick_orange stopped in 3 of 4 executions whose human
-    pick_blue began 2-4 s earlier, in none of 15 that began together (50 random plans, seed 3); the
-    phase pairs could not tell those apart, and the prediction drew stops into plans that kept clear
-    of them. The classes say how large they are where they happen: on a stack's learning plans the
-    robot's pick_orange was slowed 2-3 s in the wide part beside the human's place_blue and stopped
-    13-15 s beside its pick_blue, and one residual distribution for both drew stops into the place's
-    context. The planner's prediction reads these at a plan's own offsets."""
-    p, grid, classes = len(col_codes), OUTLIER_OFFSETS, OUTLIER_SIZE_CLASSES
-    by_size = np.zeros((wide.size, classes))   # each row's wide-part probability in its class
-    by_size[np.arange(wide.size), size] = wide
-    mix = by_size.sum(axis=0) / max(wide.sum(), 1e-300)   # the task's mix of sizes
+    Why by context: what the cell does to an execution beyond the law is a matter of where the
+    others are, and that follows the offset between the two starts. A protective stop is a cliff in
+    it (the robot's pick_orange stopped in 3 of 4 executions whose human pick_blue began 2-4 s
+    earlier, in none of 15 that began together: 50 random plans, seed 3), so is a slower approach.
+    One spread and one share of gross executions for all contexts (the contamination mixture that
+    keeps the fit robust) drew the learning plans' risky pairings into plans that keep clear of them:
+    the synergy plans' 90 % intervals held every executed run. The planner's prediction draws a
+    plan's executions from these at its own offsets."""
+    n, p, grid = design.n, len(col_codes), CONTEXT_OFFSETS
+    if n == 0:
+        empty = np.zeros(0)
+        return empty, np.zeros((p, grid.size, 0)), empty
     dur = np.maximum(table.duration[design.rows], 1e-9)
     position = np.full(len(table), -1)
-    position[design.rows] = np.arange(design.n)
+    position[design.rows] = np.arange(n)
     column = np.full(len(table.task_name), -1)
     column[np.asarray(col_codes, dtype=int)] = np.arange(p)
     main, other, overlap = pairs.ordered()
     sel = (position[main] >= 0) & (column[table.task[other]] >= 0)
     row, col = position[main[sel]], column[table.task[other[sel]]]
     offset = table.t_start[other[sel]] - table.t_start[main[sel]]
-    order = np.argsort(col, kind="stable")   # the pairs by column: sums per column in one reduceat each
-    row, col, offset, fraction = row[order], col[order], offset[order], (overlap[sel] / dur[row])[order]
-    kernel = np.exp(-0.5 * ((offset[:, None] - grid) / OUTLIER_BANDWIDTH) ** 2) * fraction[:, None]
-    present, first = np.unique(col, return_index=True)
-    hits, weight = np.zeros((p, classes, grid.size)), np.zeros((p, 1, grid.size))
-    if col.size:
-        for k in range(classes):
-            hits[present, k] = np.add.reduceat(kernel * by_size[row, k, None], first, axis=0)
-        weight[present, 0] = np.add.reduceat(kernel, first, axis=0)
-    idle = design.idle / dur
-    return _shrunk(hits, weight, share, mix[:, None]), _shrunk(idle @ by_size, idle.sum(), share, mix)
+    kernel = np.exp(-0.5 * ((offset[:, None] - grid) / CONTEXT_BANDWIDTH) ** 2) * (overlap[sel] / dur[row])[:, None]
+    weight = np.zeros((p, grid.size, n))
+    np.add.at(weight, (col[:, None], np.arange(grid.size)[None, :], row[:, None]), kernel)
+    prior = CONTEXT_PRIOR_ROWS / n
+    alone = design.idle / dur
+    q = weighted_quantiles(residual, np.vstack([np.ones((1, n)), alone[None, :] + prior,
+                                                weight.reshape(p * grid.size, n) + prior]))
+    return q[0], q[2:].reshape(p, grid.size, RESIDUAL_LEVELS.size), q[1]
 
 
-def _shrunk(hits: np.ndarray, weight: np.ndarray | float, eps: float, mix: np.ndarray) -> np.ndarray:
-    """Per size class (axis -2 of hits, or its only axis) the share of a context: its total share shrunk
-    to the task's ε by GROSS_PRIOR_ROWS rows, times its mix of sizes shrunk to the task's (mix) by
-    GROSS_SIZE_PRIOR_ROWS gross rows (the total's prior alone weighs ε·5 rows: a context's one gross
-    execution would decide its sizes)."""
-    total = hits.sum(axis=0 if hits.ndim == 1 else -2, keepdims=True)
-    p = (total + GROSS_PRIOR_ROWS * eps) / (weight + GROSS_PRIOR_ROWS)
-    return p * (hits + GROSS_SIZE_PRIOR_ROWS * mix) / (total + GROSS_SIZE_PRIOR_ROWS)
+def _rounded(values: np.ndarray) -> list[float]:
+    """Residual quantiles to 0.1 ms: a model holds tens of thousands of them."""
+    return [round(float(v), 4) for v in values]
 
 
 def _num(x: float | None) -> float | None:
@@ -765,9 +742,8 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         tf = fits.get(t)
         if tf is None:
             doc.update(nominal=None, nominal_sd=None, spread=None, loss_cv=None, outlier_share=None,
-                       outlier_share_alone=[], outlier_size_classes=OUTLIER_SIZE_CLASSES, outlier_offsets=[],
-                       outlier_scale=None, outlier_residuals=[], rows=0, outliers=0, phase_split=None, synergies=[],
-                       posterior=None)
+                       outlier_scale=None, residuals=[], residuals_alone=[], residual_offsets=[], rows=0, outliers=0,
+                       phase_split=None, synergies=[], posterior=None)
             docs.append(doc)
             continue
         sd, log_var, cells, cell_sd = tf.synergy_sd(), tf.synergy_log_var(), tf.log_s, tf.phase_log_sd()
@@ -778,15 +754,12 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
-                        "outlier_share_by_offset": [float(v) for v in tf.outlier_share_by_offset[k].ravel()],
+                        "residuals_by_offset": _rounded(tf.residuals_by_offset[k].ravel()),
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
-                   outlier_share_alone=[float(v) for v in tf.alone_outlier_share],
-                   outlier_size_classes=OUTLIER_SIZE_CLASSES, outlier_offsets=[float(v) for v in OUTLIER_OFFSETS],
-                   outlier_residuals=[float(v) for v in tf.outlier_residuals],
-                   rows=tf.rows,
-                   outliers=tf.outliers, phase_split=tf.split, synergies=syn,
+                   residuals=_rounded(tf.residuals), residuals_alone=_rounded(tf.residuals_alone),
+                   residual_offsets=[float(v) for v in CONTEXT_OFFSETS], rows=tf.rows, outliers=tf.outliers, phase_split=tf.split, synergies=syn,
                    # cov row-major and flat: FerretDB stores no nested arrays
                    posterior={"mean": [tf.log_w, *map(float, cells.ravel())], "cov": [float(v) for v in tf.cov.ravel()]})
         docs.append(doc)

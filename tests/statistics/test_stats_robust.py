@@ -7,8 +7,7 @@ import pytest
 
 from services.runtime import schemas
 from services.statistics import fit, random_cell, simulate
-from services.statistics.cell_model import (GROSS_PRIOR_ROWS, OUTLIER_SIZE_CLASSES, _shrunk, fit_tasks, size_classes,
-                                           wide_residuals)
+from services.statistics.cell_model import CONTEXT_OFFSETS, CONTEXT_PRIOR_ROWS, RESIDUAL_LEVELS, fit_tasks, weighted_quantiles
 from services.statistics.synergy import table_pairs
 
 
@@ -102,42 +101,63 @@ def test_a_task_never_seen_alone_is_known_by_its_product():
     assert np.mean(correlations) < -0.2
 
 
-def test_the_gross_executions_residuals_are_stored_for_the_prediction():
-    # planted gross executions need 3-5x their work: their residuals W_e - W are about 2-4 W
+def test_the_executions_residuals_are_stored_for_the_prediction():
+    # planted gross executions (2 %) need 3-5x their work: their residuals W_e - W are about 2-4 W, and
+    # they are the top of the stored quantiles (each stands for 1/41 of the executions)
     cell = held_out_cell(0, outliers=0.02)
     docs = fit(simulate(cell, 300, plan_length=8, seed=100).table(), "robust").cell_model
     for d in docs:
         schemas.validate("cell_model", d)
-        q = np.array(d["outlier_residuals"])
-        assert q.size == 21 and (np.diff(q) >= 0).all() and d["outliers"] >= 5
-        assert 2.2 * d["nominal"] < q[10] < 3.8 * d["nominal"], (d["agent"], d["name"], q[10], d["nominal"])
+        q = np.array(d["residuals"])
+        assert q.size == RESIDUAL_LEVELS.size and (np.diff(q) >= 0).all() and d["outliers"] >= 5
+        assert abs(q[q.size // 2]) < 0.1 * d["nominal"], (d["agent"], d["name"], q[q.size // 2])
+        assert 1.8 * d["nominal"] < q[-1] < 4.2 * d["nominal"], (d["agent"], d["name"], q[-1], d["nominal"])
+        assert d["residual_offsets"] == CONTEXT_OFFSETS.tolist() and len(d["residuals_alone"]) == q.size
+        for x in d["synergies"]:
+            by_offset = np.reshape(x["residuals_by_offset"], (CONTEXT_OFFSETS.size, q.size))
+            assert (np.diff(by_offset, axis=1) >= 0).all()
 
 
-def test_the_wide_part_s_residuals_and_size_classes_weigh_each_row_by_its_probability_there():
-    rng = np.random.default_rng(0)
-    residual = np.r_[rng.normal(0.0, 1.0, 200), 15.0]   # one stop among 200 regular rows
-    share = np.r_[np.full(200, 0.02), 1.0]               # the regular rows' soft weight: 4 rows' worth
-    q = wide_residuals(residual, share)
-    # the stop is a fifth of the wide part's weight: the top fifth of its quantiles, not all of them
-    assert q[-1] == 15.0 and q[-4] == 15.0 and q[10] < 2.0
-    size = size_classes(residual, share)
-    assert size[-1] == OUTLIER_SIZE_CLASSES - 1
-    order = np.argsort(residual)
-    assert (np.diff(size[order]) >= 0).all()   # larger residuals, larger classes
-    mass = np.bincount(size, weights=share, minlength=OUTLIER_SIZE_CLASSES) / share.sum()
-    assert mass == pytest.approx(np.full(OUTLIER_SIZE_CLASSES, 1 / OUTLIER_SIZE_CLASSES), abs=0.1)
+def test_weighted_quantiles_are_the_smallest_value_whose_weight_reaches_the_level():
+    values = np.array([3.0, 1.0, 2.0, 10.0])
+    q = weighted_quantiles(values, np.array([[1.0, 1.0, 1.0, 1.0], [0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 3.0]]))
+    levels = RESIDUAL_LEVELS
+    assert q[0] == pytest.approx(np.select([levels <= 0.25, levels <= 0.5, levels <= 0.75], [1.0, 2.0, 3.0], 10.0))
+    assert (q[1] == 1.0).all()                                  # all the weight on one value
+    assert q[2] == pytest.approx(np.where(levels <= 0.25, 3.0, 10.0))
 
 
-def test_a_context_s_gross_share_and_mix_of_sizes_are_shrunk_to_the_task_s():
-    even = np.full(OUTLIER_SIZE_CLASSES, 1 / OUTLIER_SIZE_CLASSES)   # the task's ε 0.08, its sizes evenly mixed
-    one_stop = np.zeros(OUTLIER_SIZE_CLASSES)
-    one_stop[-1] = 1.0                                # a context of 10 rows with one gross execution, a stop
-    share = _shrunk(one_stop, 10.0, 0.08, even)
-    assert share.sum() == pytest.approx((1.0 + GROSS_PRIOR_ROWS * 0.08) / (10.0 + GROSS_PRIOR_ROWS))
-    # that one execution does not make every gross one there a stop: the mix keeps part of the task's
-    assert 0.3 < share[-1] / share.sum() < 0.8 and (share[:-1] > 0).all()
-    many = _shrunk(40.0 * one_stop, 100.0, 0.08, even)   # forty stops: the context's own mix
-    assert many[-1] / many.sum() > 0.95
+def test_a_stop_beside_one_task_at_one_offset_is_kept_in_that_context_only():
+    # the generator's executions, and then every execution of the first agent's first task that starts
+    # within 1 s of the other agent's first task is stopped 8 s (as the simulated cell's protective stops)
+    cell = held_out_cell(2, outliers=0.0)
+    sim = simulate(cell, 300, plan_length=8, seed=7)
+    docs = sim.documents()
+    a, b = cell.agents
+    x, risky = cell.tasks(a)[0], cell.tasks(b)[0]
+    starts = {}
+    for d in docs:
+        starts.setdefault(d["recipe"], []).append(d)
+    stopped = 0
+    for recipe in starts.values():
+        risky_starts = [d["t_start"] for d in recipe if d["agent"] == b and d["name"] == risky]
+        for d in recipe:
+            if d["agent"] == a and d["name"] == x and d["outcome"] and any(abs(t - d["t_start"]) < 1.0 for t in risky_starts):
+                d["t_end"] += 8.0
+                stopped += 1
+    assert stopped >= 20
+    doc = next(d for d in fit(docs, "robust").cell_model if (d["agent"], d["name"]) == (a, x))
+    levels = RESIDUAL_LEVELS.size
+    grid = np.array(doc["residual_offsets"])
+    by = {s["concurrent_skill"]: np.reshape(s["residuals_by_offset"], (grid.size, levels)) for s in doc["synergies"]}
+    upper = {name: table[:, -levels // 4:].mean(axis=1) for name, table in by.items()}   # each offset's upper quarter
+    together, before = np.abs(grid) <= 0.5, (grid >= -4.0) & (grid <= -2.0)
+    assert upper[risky][together].min() > 5.0 > 2.0 > upper[risky][before].max()
+    for name in by:
+        if name != risky:   # beside the other tasks, started together, nothing was stopped
+            assert upper[name][together].max() < 2.0, name
+    # a context seen by few executions starts from the task's whole residuals
+    assert CONTEXT_PRIOR_ROWS > 0 and np.array(doc["residuals"])[-1] > 5.0
 
 
 def test_warm_refit_after_new_results_equals_a_cold_fit():
