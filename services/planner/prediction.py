@@ -15,13 +15,13 @@ robust to dropped parts and protective stops) is one distribution for every cont
 cliff in the offset between the two starts (sim seed 3: the robot's pick_orange stopped in 3 of 4
 executions whose human pick_blue began 2-4 s earlier, in none of 15 that began together). Drawn with
 the fit's share of gross executions, or with that share by offset shrunk to the task's, the stops of
-the learning plans' risky pairings went into plans that keep clear of them: on four stacks' mosaic-24
+the learning plans' risky pairings went into plans that keep clear of them: on two stacks' mosaic-24
 comparisons the 90 % intervals of three of the four plans held every one of 30 executed runs (seed 1:
 synergy plan 68.50 [65.31, 78.93] s predicted, 67.54 ± 1.30 [65.32, 70.41] s executed). Drawn from the
-rows of their own context, the same plans' intervals were [65.25, 72.44] s, and on held-out learning
-plans (5 folds of 40/10 plans, two stacks) 92 % and 94 % of the runs fell inside (the old draws:
-94 % and 96 %). A document without residuals (a fit of before) draws W + N(0, spread²) plus N(0,
-loss_cv²) per second beside another agent's task.
+rows of their own context, that interval is [65.37, 71.22] s and each of the four plans has one or
+two runs outside (93-97 % coverage); on held-out learning plans (5 folds of 40/10 plans, two stacks)
+96 % and 92 % of the runs fell inside (the old draws: 96 % and 94 %). A document without residuals
+(a fit of before) draws W + N(0, spread²) plus N(0, loss_cv²) per second beside another agent's task.
 Without a posterior (paper values) only the point prediction exists.
 
 Deterministic for a given seed. About 0.3 ms per sample for mosaic-24.
