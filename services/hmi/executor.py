@@ -7,7 +7,6 @@ has seen is always one the HMI can answer again after a crash.
 from __future__ import annotations
 
 import logging
-import threading
 from typing import Any, Callable
 
 from services.runtime import clock, contract

@@ -41,6 +41,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from services.runtime.collections.cell_model import unpack_floats
 from services.runtime.extjson import ExtJsonError, read_documents
 
 from .errors import PlanningError
@@ -62,9 +63,10 @@ def _number(value: Any) -> float | None:
 
 
 def _quantiles(values: Any, shape: tuple[int, ...], what: str, agent: str, name: str) -> np.ndarray:
-    """A flat list of residual quantiles (s) as an array of `shape`, each last-axis row increasing."""
+    """Residual quantiles (s: a list, or pack_floats' string) as an array of `shape`, each last-axis row
+    increasing."""
     try:
-        q = np.asarray(values, dtype=float).reshape(shape)
+        q = (unpack_floats(values) if isinstance(values, str) else np.asarray(values, dtype=float)).reshape(shape)
     except (TypeError, ValueError):
         raise PlanningError(f"cell model ({agent}, {name}): {what} must hold one number per residual_offsets and "
                             "quantile of residuals") from None

@@ -76,6 +76,8 @@ import numpy as np
 from scipy import sparse
 from threadpoolctl import threadpool_limits
 
+from services.runtime.collections.cell_model import pack_floats
+
 from .rate import _Design, _designs
 from .records import ResultTable
 from .overlaps import OverlapPairs, overlap_pairs
@@ -709,8 +711,8 @@ def context_residuals(table: ResultTable, pairs: OverlapPairs, design: _Design, 
     row, col = position[main[sel]], column[table.task[other[sel]]]
     offset = table.t_start[other[sel]] - table.t_start[main[sel]]
     kernel = np.exp(-0.5 * ((offset[:, None] - grid) / CONTEXT_BANDWIDTH) ** 2) * (overlap[sel] / dur[row])[:, None]
-    weight = np.zeros((p, grid.size, n))
-    np.add.at(weight, (col[:, None], np.arange(grid.size)[None, :], row[:, None]), kernel)
+    cell = (col[:, None] * grid.size + np.arange(grid.size)[None, :]) * n + row[:, None]   # (p, offsets, rows) flat
+    weight = np.bincount(cell.ravel(), weights=kernel.ravel(), minlength=p * grid.size * n).reshape(p, grid.size, n)
     prior = CONTEXT_PRIOR_ROWS / n
     alone = design.idle / dur
     q = weighted_quantiles(residual, np.vstack([np.ones((1, n)), alone[None, :] + prior,
@@ -719,7 +721,7 @@ def context_residuals(table: ResultTable, pairs: OverlapPairs, design: _Design, 
 
 
 def _rounded(values: np.ndarray) -> list[float]:
-    """Residual quantiles to 0.1 ms: a model holds tens of thousands of them."""
+    """Residual quantiles to 0.1 ms (the short lists; the long ones are pack_floats' strings)."""
     return [round(float(v), 4) for v in values]
 
 
@@ -754,7 +756,7 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
                         "std_err": _num(sd[k]), "log_sd": _num(math.sqrt(max(log_var[k], 0.0))),
                         "phases": [float(v) for v in np.exp(cells[k])],
                         "phases_log_sd": [float(v) for v in cell_sd[k]],
-                        "residuals_by_offset": _rounded(tf.residuals_by_offset[k].ravel()),
+                        "residuals_by_offset": pack_floats(tf.residuals_by_offset[k].ravel()),
                         "counter": count, "success_rate": both_ok / count if count else None})
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,

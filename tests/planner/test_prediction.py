@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from services.planner.errors import PlanningError
+from services.runtime.collections.cell_model import pack_floats, unpack_floats
 from services.planner.model import CellModel
 from services.planner.plan import Plan, PlannedTask
 from services.planner.prediction import predict
@@ -65,6 +66,14 @@ def test_residual_quantiles_must_be_increasing_and_match_their_offsets(fitted):
                        ({"residual_offsets": [0.0, 1.0]}, "residuals_by_offset must hold one number per residual_offsets")]:
         with pytest.raises(PlanningError, match=match):
             CellModel.from_cell_model([{**d, **bad} if d is task else d for d in docs], result.task_durations)
+    packed = task["synergies"][0]["residuals_by_offset"]
+    with_nan = unpack_floats(packed)
+    with_nan[3] = np.nan
+    for bad, match in [(packed[:-8], "must hold one number per residual_offsets"), ("not base64!", "must hold one number"),
+                       (pack_floats(with_nan), "must be increasing quantiles"), ([1.0] * 3, "must hold one number")]:
+        syn = [{**task["synergies"][0], "residuals_by_offset": bad}, *task["synergies"][1:]]
+        with pytest.raises(PlanningError, match=match):
+            CellModel.from_cell_model([{**d, "synergies": syn} if d is task else d for d in docs], result.task_durations)
 
 
 def test_a_document_from_before_the_residuals_draws_the_fit_s_spread(fitted):

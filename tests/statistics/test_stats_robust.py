@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from services.runtime import schemas
+from services.runtime.collections.cell_model import unpack_floats
 from services.statistics import fit, random_cell, simulate
 from services.statistics.cell_model import CONTEXT_OFFSETS, CONTEXT_PRIOR_ROWS, RESIDUAL_LEVELS, fit_tasks, weighted_quantiles
 from services.statistics.synergy import table_pairs
@@ -114,7 +115,7 @@ def test_the_executions_residuals_are_stored_for_the_prediction():
         assert 1.8 * d["nominal"] < q[-1] < 4.2 * d["nominal"], (d["agent"], d["name"], q[-1], d["nominal"])
         assert d["residual_offsets"] == CONTEXT_OFFSETS.tolist() and len(d["residuals_alone"]) == q.size
         for x in d["synergies"]:
-            by_offset = np.reshape(x["residuals_by_offset"], (CONTEXT_OFFSETS.size, q.size))
+            by_offset = unpack_floats(x["residuals_by_offset"]).reshape(CONTEXT_OFFSETS.size, q.size)
             assert (np.diff(by_offset, axis=1) >= 0).all()
 
 
@@ -149,7 +150,7 @@ def test_a_stop_beside_one_task_at_one_offset_is_kept_in_that_context_only():
     doc = next(d for d in fit(docs, "robust").cell_model if (d["agent"], d["name"]) == (a, x))
     levels = RESIDUAL_LEVELS.size
     grid = np.array(doc["residual_offsets"])
-    by = {s["concurrent_skill"]: np.reshape(s["residuals_by_offset"], (grid.size, levels)) for s in doc["synergies"]}
+    by = {s["concurrent_skill"]: unpack_floats(s["residuals_by_offset"]).reshape(grid.size, levels) for s in doc["synergies"]}
     upper = {name: table[:, -levels // 4:].mean(axis=1) for name, table in by.items()}   # each offset's upper quarter
     together, before = np.abs(grid) <= 0.5, (grid >= -4.0) & (grid <= -2.0)
     assert upper[risky][together].min() > 5.0 > 2.0 > upper[risky][before].max()

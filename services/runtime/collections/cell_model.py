@@ -2,7 +2,11 @@
 nominal duration and its spread, and the synergies with every concurrent task, per phase."""
 from __future__ import annotations
 
+import base64
+import binascii
 from typing import Any, Iterable
+
+import numpy as np
 
 from ..store import BARE, NATURAL_KEYS, CELL_MODEL as NAME, Store, without_id
 
@@ -18,6 +22,27 @@ def find(store: Store, cell: str | None = None, bare: bool = False) -> list[dict
 def replace_all(store: Store, docs: list[dict[str, Any]], previous=None, cell: str | None = None):
     """Make the cell's model exactly `docs` (see Store.replace_all for `previous`)."""
     return store.replace_all(NAME, docs, cell, previous)
+
+
+def pack_floats(values: np.ndarray) -> str:
+    """A long array of numbers as one field: base64 of little-endian float32. The store pays per array
+    element (FerretDB decodes each), and a synergy's residuals by offset are thousands of them: as
+    numbers, one refit's 8 documents took 0.3-0.75 s to write and 0.4 s to read; as strings 0.1 s
+    and 0.05 s."""
+    return base64.b64encode(np.ascontiguousarray(values, dtype="<f4").tobytes()).decode("ascii")
+
+
+def unpack_floats(text: Any) -> np.ndarray:
+    """pack_floats' array (float64); ValueError if `text` is not one."""
+    if not isinstance(text, str):
+        raise ValueError("not a string")
+    try:
+        raw = base64.b64decode(text, validate=True)
+    except binascii.Error:
+        raise ValueError("not base64") from None
+    if len(raw) % 4:
+        raise ValueError("not a whole number of float32")
+    return np.frombuffer(raw, dtype="<f4").astype(np.float64)
 
 
 # An imported document: its `_id` is ours to make.
