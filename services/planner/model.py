@@ -84,12 +84,13 @@ def _context_residuals(doc: Mapping[str, Any], syn: list[Mapping[str, Any]], age
     if not overall:
         return None
     overall = _quantiles(overall, (-1,), "residuals", agent, name)
+    bad_offsets = PlanningError(f"cell model ({agent}, {name}): residual_offsets must be increasing numbers")
     try:
         grid = np.asarray(doc.get("residual_offsets") or [], dtype=float)
     except (TypeError, ValueError):
-        grid = np.zeros(0)
+        raise bad_offsets from None
     if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any() or (syn and not grid.size):
-        raise PlanningError(f"cell model ({agent}, {name}): residual_offsets must be increasing numbers")
+        raise bad_offsets
     alone = _quantiles(doc.get("residuals_alone"), overall.shape, "residuals_alone", agent, name)
     by_offset = np.empty((len(syn), grid.size, overall.size))
     for c, x in enumerate(syn):
@@ -133,8 +134,8 @@ class TaskPosterior:
             weights.append(fraction)
         rows += [self.residuals, self.residuals_alone]
         weights += [unknown, max(0.0, 1.0 - sum(weights) - unknown)]
-        w = np.asarray(weights)
-        return np.asarray(rows), w / w.sum() if w.sum() > 0 else np.r_[np.zeros(len(beside) + 1), 1.0]
+        w = np.asarray(weights)   # sums to 1 or more: alone takes what the others leave
+        return np.asarray(rows), w / w.sum()
 
 
 @dataclass

@@ -697,10 +697,7 @@ def context_residuals(table: ResultTable, pairs: OverlapPairs, design: _Design, 
     keeps the fit robust) drew the learning plans' risky pairings into plans that keep clear of them:
     the synergy plans' 90 % intervals held every executed run. The planner's prediction draws a
     plan's executions from these at its own offsets."""
-    n, p, grid = design.n, len(col_codes), CONTEXT_OFFSETS
-    if n == 0:
-        empty = np.zeros(0)
-        return empty, np.zeros((p, grid.size, 0)), empty
+    n, p, grid = design.n, len(col_codes), CONTEXT_OFFSETS   # n >= 1: a fitted task has a successful execution
     dur = np.maximum(table.duration[design.rows], 1e-9)
     position = np.full(len(table), -1)
     position[design.rows] = np.arange(n)
@@ -761,7 +758,8 @@ def cell_model_documents(table: ResultTable, pairs: OverlapPairs, counters: dict
         doc.update(nominal=math.exp(tf.log_w), nominal_sd=_num(tf.nominal_sd()), spread=tf.spread,
                    loss_cv=tf.loss_cv, outlier_share=tf.outlier_share, outlier_scale=tf.outlier_scale,
                    residuals=_rounded(tf.residuals), residuals_alone=_rounded(tf.residuals_alone),
-                   residual_offsets=[float(v) for v in CONTEXT_OFFSETS], rows=tf.rows, outliers=tf.outliers, phase_split=tf.split, synergies=syn,
+                   residual_offsets=[float(v) for v in CONTEXT_OFFSETS], rows=tf.rows, outliers=tf.outliers,
+                   phase_split=tf.split, synergies=syn,
                    # cov row-major and flat: FerretDB stores no nested arrays
                    posterior={"mean": [tf.log_w, *map(float, cells.ravel())], "cov": [float(v) for v in tf.cov.ravel()]})
         docs.append(doc)

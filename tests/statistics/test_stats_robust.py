@@ -8,7 +8,7 @@ import pytest
 from services.runtime import schemas
 from services.runtime.collections.cell_model import unpack_floats
 from services.statistics import fit, random_cell, simulate
-from services.statistics.cell_model import CONTEXT_OFFSETS, CONTEXT_PRIOR_ROWS, RESIDUAL_LEVELS, fit_tasks, weighted_quantiles
+from services.statistics.cell_model import CONTEXT_OFFSETS, RESIDUAL_LEVELS, fit_tasks, weighted_quantiles
 from services.statistics.synergy import table_pairs
 
 
@@ -153,12 +153,16 @@ def test_a_stop_beside_one_task_at_one_offset_is_kept_in_that_context_only():
     by = {s["concurrent_skill"]: unpack_floats(s["residuals_by_offset"]).reshape(grid.size, levels) for s in doc["synergies"]}
     upper = {name: table[:, -levels // 4:].mean(axis=1) for name, table in by.items()}   # each offset's upper quarter
     together, before = np.abs(grid) <= 0.5, (grid >= -4.0) & (grid <= -2.0)
-    assert upper[risky][together].min() > 5.0 > 2.0 > upper[risky][before].max()
+    assert upper[risky][together].min() > 5.0 and upper[risky][before].max() < 2.0
     for name in by:
         if name != risky:   # beside the other tasks, started together, nothing was stopped
             assert upper[name][together].max() < 2.0, name
-    # a context seen by few executions starts from the task's whole residuals
-    assert CONTEXT_PRIOR_ROWS > 0 and np.array(doc["residuals"])[-1] > 5.0
+    # where no execution was seen (the risky task never began 8 s or more before x) a context is the
+    # task's whole residuals (its CONTEXT_PRIOR_ROWS), stops included
+    overall = np.array(doc["residuals"])
+    assert overall[-1] > 5.0
+    np.testing.assert_allclose(by[risky][grid <= -8.0], np.broadcast_to(overall, (int((grid <= -8.0).sum()), levels)),
+                               atol=2e-4)
 
 
 def test_warm_refit_after_new_results_equals_a_cold_fit():
