@@ -16,6 +16,10 @@ sim-reference: random plans (seed 1000) for the reference fit. sim-report: per s
 (target: median <= 25 for 50 random plans) and both fits' mean absolute error against the reference
 (the sim-reference plans plus the other seeds' random plans: independent of the seed measured).
 
+bound: the generator's cells with the model's Fisher information at the planted values (no fit, no noise):
+how many greedy designed plans the design needs at best to reach the expected mean std_err of 50 random
+plans (mean std_err, as the mean absolute error follows it: about 0.8 of it for normal errors).
+
 explore: mosaic-24 planned with the cell model of the authors' results, then the exploration option
 (planner/exploration.py) within +1, +3 and +5 %: predicted makespan increase and expected information
 (nats) of the production and the explored plan.
@@ -25,6 +29,7 @@ Plan choice times: wall and CPU seconds (the wall time is the machine's load as 
 Run (PYTHONPATH=. .venv/bin/python bench/bench_design.py …):
   generator [--seeds 5] [--first-seed 0] [--data dirty|plain] [--json gen.json] [--chart docs/convergence_generator.png]
   generator --inputs gen*.json [--chart …]                                   (seeds run in parallel, summed up)
+  bound [--seeds 5] [--first-seed 0]
   sim-reference --reference 400 --results ref.jsonl
   sim [--plans 50] [--budget 25 --past-target] --first-seed S --seeds N --json simS.json --results simS.jsonl   (one per seed range)
   sim-report --inputs sim*.json --reference-file ref.jsonl --pool sim*.jsonl --chart docs/convergence.png
@@ -132,6 +137,55 @@ def run_generator(args) -> dict:
                                                  "designed (A-optimal) learning plans"))
         print(f"chart: {args.chart}")
     return {"kind": "generator", "seeds": out}
+
+
+def bound_seed(seed: int, plans: int, budget: int, criterion: str, n_tasks: int = 4, samples: int = 16) -> dict:
+    """The design at its best on one generator cell: the model's Fisher information at the planted values
+    (W, s, σ = the work's cv·W, no loss term, the generator's idle gaps; no failures or gross outliers,
+    which cost both strategies), so no fit noise and no posterior error steer the choice. The expected
+    mean std_err of `plans` random plans against the designed plans (greedy, each chosen on the exact
+    information so far) needed to reach it."""
+    cell = random_cell(seed, n_agents=2, n_tasks=n_tasks, **DATA["dirty"])
+    tasks = {a: cell.tasks(a) for a in cell.agents}
+    model_prior = design.design_prior(tasks)
+    keys = model_prior.keys
+    work = np.array([cell.work[a][t] for a, t in keys])
+    log_s = np.array([[np.log(cell.slowdown[(a, t, b, u)]) if a != b else 0.0 for b, u in keys] for a, t in keys])
+    rng = np.random.default_rng(seed)
+    gaps = np.where(rng.random(20000) < cell.gap_prob, rng.exponential(cell.gap_mean, 20000), 0.0)
+    prior = design.DesignPrior(keys, work, log_s, model_prior.info.copy(), cell.work_cv * work,
+                               np.full(len(keys), 1e-3), model_prior.pair, gaps)
+
+    def mean_sd(info: np.ndarray) -> float:
+        return float(np.nanmean(prior.std_err(info)))
+
+    randoms = design.free_candidates(prior, tasks, PLAN_LENGTH, plans, rng)
+    info = design.posterior_info(prior, randoms, samples, seed)[0] - prior.info[None]
+    target = mean_sd(prior.info + info.sum(axis=0))
+    curve, needed = [], None
+    for k in range(budget):
+        plan = design.choose_free(prior, tasks, PLAN_LENGTH, rng, criterion)
+        prior.info = design.posterior_info(prior, plan[None], samples, seed + k)[0][0]
+        curve.append(mean_sd(prior.info))
+        if needed is None and curve[-1] <= target:
+            needed = k + 1
+        if needed and k + 1 >= plans // 2:
+            break
+    return {"seed": seed, "random_mean_std_err": target, "designed_mean_std_err": curve, "designed_plans_to_target": needed}
+
+
+def run_bound(args) -> dict:
+    out = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        r = bound_seed(seed, args.plans, 2 * args.plans, args.criterion, args.tasks)
+        half = r["designed_mean_std_err"][args.plans // 2 - 1]
+        print(f"seed {seed}: expected mean std_err of {args.plans} random plans {r['random_mean_std_err']:.4f}; designed "
+              f"plans {half:.4f} after {args.plans // 2}, reach it with {r['designed_plans_to_target']}", flush=True)
+        out.append(r)
+    needed = [r["designed_plans_to_target"] or np.inf for r in out]
+    print(f"bound: designed plans to reach the mean std_err of {args.plans} random plans at the planted values, per "
+          f"seed {needed}; median {np.median(needed):g} ({100 * np.median(needed) / args.plans:.0f} % of the executions)")
+    return {"kind": "bound", "seeds": out}
 
 
 # -- simulated cell ---------------------------------------------------------------------------------
@@ -321,7 +375,7 @@ def run_explore(args) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("where", choices=("generator", "sim", "sim-reference", "sim-report", "explore"))
+    ap.add_argument("where", choices=("generator", "bound", "sim", "sim-reference", "sim-report", "explore"))
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--inputs", nargs="*", default=[], help="sim-report: JSON files of sim runs; generator: of "
                     "generator runs, summed up instead of run")
@@ -340,6 +394,7 @@ def main() -> int:
     ap.add_argument("--criterion", choices=design.CRITERIA, default="A")
     ap.add_argument("--data", choices=tuple(DATA), default="dirty", help="generator: the cell-model issue's dirty data "
                     "(default) or the generator's plain defaults")
+    ap.add_argument("--tasks", type=int, default=4, help="bound: tasks per agent of the generator's cells")
     ap.add_argument("--json", type=Path, default=None, help="write the curves here")
     args = ap.parse_args()
     if args.budget is None:
@@ -350,7 +405,7 @@ def main() -> int:
         ap.error("sim-report needs --inputs and --reference-file or --pool")
     if args.where == "sim-reference" and not args.results:
         ap.error("sim-reference needs --results")
-    result = {"generator": run_generator, "sim": run_sim, "sim-reference": sim_reference,
+    result = {"generator": run_generator, "bound": run_bound, "sim": run_sim, "sim-reference": sim_reference,
               "sim-report": sim_report, "explore": run_explore}[args.where](args)
     if args.json and args.where != "sim":
         args.json.write_text(json.dumps(result, indent=1) + "\n")

@@ -222,12 +222,12 @@ def score(prior: DesignPrior, plans: np.ndarray, criterion: str = "A", samples: 
         raise ValueError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
     # many tiny matrices: BLAS threads only cost here (as in the cell model's fit), the more so on a loaded machine
     with threadpool_limits(limits=1, user_api="blas"):
-        info, end = _posterior_info(prior, plans, samples, seed)
+        info, end = posterior_info(prior, plans, samples, seed)
         return criterion_value(prior, info, criterion), np.nanmax(end, axis=1)
 
 
-def _posterior_info(prior: DesignPrior, plans: np.ndarray, samples: int = GAP_SAMPLES,
-                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def posterior_info(prior: DesignPrior, plans: np.ndarray, samples: int = GAP_SAMPLES,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(K, n, 1 + n, 1 + n) expected information after each candidate, and (K, E) its executions' mean
     predicted ends."""
     K, A, L = plans.shape
@@ -253,7 +253,7 @@ def information_gain(prior: DesignPrior, plans: np.ndarray) -> np.ndarray:
     """Per candidate: the expected information it brings on the coefficients, in nats (half the drop of
     log det of each task's posterior covariance, summed): 0 for a plan that teaches nothing."""
     with threadpool_limits(limits=1, user_api="blas"):
-        info, _ = _posterior_info(prior, plans)
+        info, _ = posterior_info(prior, plans)
     return 0.5 * (np.linalg.slogdet(info)[1] - np.linalg.slogdet(prior.info)[1][None]).sum(axis=-1)
 
 
