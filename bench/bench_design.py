@@ -38,6 +38,7 @@ Run (PYTHONPATH=. .venv/bin/python bench/bench_design.py …):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -147,14 +148,14 @@ def bound_seed(seed: int, plans: int, budget: int, criterion: str, n_tasks: int 
     information so far) needed to reach it."""
     cell = random_cell(seed, n_agents=2, n_tasks=n_tasks, **DATA["dirty"])
     tasks = {a: cell.tasks(a) for a in cell.agents}
-    model_prior = design.design_prior(tasks)
-    keys = model_prior.keys
+    prior = design.design_prior(tasks)   # the model's own prior on W and s, then the planted values
+    keys = prior.keys
     work = np.array([cell.work[a][t] for a, t in keys])
     log_s = np.array([[np.log(cell.slowdown[(a, t, b, u)]) if a != b else 0.0 for b, u in keys] for a, t in keys])
+    gaps = design.idle_gaps(simulate(cell, plans, PLAN_LENGTH, seed=seed + 100).documents(with_ids=False))
+    prior = dataclasses.replace(prior, work=work, log_s=log_s, noise=cell.work_cv * work,
+                                loss_cv=np.full(len(keys), 1e-3), gaps=gaps)   # the random plans' own gaps
     rng = np.random.default_rng(seed)
-    gaps = np.where(rng.random(20000) < cell.gap_prob, rng.exponential(cell.gap_mean, 20000), 0.0)
-    prior = design.DesignPrior(keys, work, log_s, model_prior.info.copy(), cell.work_cv * work,
-                               np.full(len(keys), 1e-3), model_prior.pair, gaps)
 
     def mean_sd(info: np.ndarray) -> float:
         return float(np.nanmean(prior.std_err(info)))

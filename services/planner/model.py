@@ -84,13 +84,13 @@ def _context_residuals(doc: Mapping[str, Any], syn: list[Mapping[str, Any]], age
     if not overall:
         return None
     overall = _quantiles(overall, (-1,), "residuals", agent, name)
-    bad_offsets = PlanningError(f"cell model ({agent}, {name}): residual_offsets must be increasing numbers")
     try:
         grid = np.asarray(doc.get("residual_offsets") or [], dtype=float)
+        valid = grid.ndim == 1 and np.isfinite(grid).all() and (np.diff(grid) > 0).all() and bool(grid.size or not syn)
     except (TypeError, ValueError):
-        raise bad_offsets from None
-    if grid.ndim != 1 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any() or (syn and not grid.size):
-        raise bad_offsets
+        valid = False
+    if not valid:
+        raise PlanningError(f"cell model ({agent}, {name}): residual_offsets must be increasing numbers")
     alone = _quantiles(doc.get("residuals_alone"), overall.shape, "residuals_alone", agent, name)
     by_offset = np.empty((len(syn), grid.size, overall.size))
     for c, x in enumerate(syn):
