@@ -10,8 +10,17 @@ Prints, per plan, the predicted mean and 90 % interval, the executed mean and st
 the coverage, and the executed synergy/baseline ratio (issue 13, figures 1 and 3). Times are
 simulated, so the figures do not depend on the machine's load. About 2 minutes for mosaic-24.
 
+With --stored, no planning and no cell: the comparisons that stacks ran (`hrc experiment compare`,
+then `hrc export --out DIR`) are predicted again with the cell model fitted, as the stack fitted it,
+on each export's learning results, and set beside the runs the cell executed. It prints each plan's
+figures and, over all the plans, how many runs fell below and above their interval (5 % each
+expected of a calibrated 90 % interval), how many plans' coverage is within issue 13's 80-98 %, and
+the largest error: the measure of a change to the cell model or the prediction against runs already
+made (a few seconds per export).
+
     .venv/bin/python bench/bench_plan_prediction.py [--plans 50] [--seed 0] [--runs 30]
         [--goal services/planner/goals/mosaic24.yaml] [--model cell_model|paper] [--results FILE]
+    .venv/bin/python bench/bench_plan_prediction.py --stored EXPORT_DIR [EXPORT_DIR ...]
 """
 from __future__ import annotations
 
@@ -24,6 +33,10 @@ import numpy as np
 from benchlib import REPO
 
 from services.hrc.experiment import COMPARE_PREFIX
+from services.planner.plan import plan_from_dict
+from services.planner.prediction import predict
+from services.runtime.collections.plan_runs import executed_makespan
+from services.runtime.extjson import ExtJsonError, read_documents
 from services.planner.goal import goal_from_dict, read_goal_file, task_properties_from_documents
 from services.planner.model import CellModel
 from services.planner.solver import solve_goal
@@ -53,6 +66,50 @@ def cell_plan(plan) -> tuple[dict[str, list[str]], dict[tuple[str, int], list[tu
     return orders, {k: v for k, v in waits.items() if v}
 
 
+def stored_comparisons(folder: Path) -> tuple[CellModel, dict[str, tuple[dict, list[float]]]]:
+    """An export's cell model, fitted on its learning results, and its comparisons: per
+    cmp-<stamp>-<mode>, the plan and the executed makespans of its finished runs."""
+    try:
+        results = read_documents(folder / "task_results.json")
+        runs = read_documents(folder / "plan_runs.json")
+    except ExtJsonError as exc:
+        raise SystemExit(f"{exc} (give folders written by `hrc export --out`)") from None
+    fitted = fit([d for d in results if not str(d.get("recipe", "")).startswith(COMPARE_PREFIX)], "robust")
+    compared: dict[str, tuple[dict, list[float]]] = {}
+    for run in runs:
+        recipe = str(run.get("recipe", ""))
+        if recipe.startswith(COMPARE_PREFIX) and run.get("status") == "finished":
+            plan, executed = compared.setdefault(recipe.rsplit("-", 1)[0], (run["plan"], []))
+            executed.append(executed_makespan(run)[0])
+    if not compared:
+        raise SystemExit(f"{folder}: no finished comparison run in plan_runs.json")
+    return CellModel.from_cell_model(fitted.cell_model, fitted.task_durations), compared
+
+
+def stored(exports: list[Path]) -> int:
+    """The stored comparisons of each export predicted again (see the module's text)."""
+    loaded = [(f.parent.name if f.name == "export" else f.name, *stored_comparisons(f)) for f in exports]
+    below = above = runs = in_range = plans = 0
+    worst = 0.0
+    print(f"{'export':<14} {'plan':<9} {'predicted':>9} {'90 % interval':>18} {'executed':>15} {'error':>7} "
+          f"{'coverage':>8} {'below':>5} {'above':>5}")
+    for name, model, compared in loaded:
+        for key, (plan, executed) in sorted(compared.items()):
+            pred = predict(plan_from_dict(plan), model)
+            x = np.array(executed)
+            n_below, n_above = int((x < pred.low).sum()), int((x > pred.high).sum())
+            cover = 1 - (n_below + n_above) / x.size
+            error = pred.mean / x.mean() - 1
+            below, above, runs, plans = below + n_below, above + n_above, runs + x.size, plans + 1
+            in_range, worst = in_range + (0.8 <= cover <= 0.98), max(worst, abs(error))
+            print(f"{name:<14.14} {key.rsplit('-', 1)[1]:<9} {pred.mean:9.2f} [{pred.low:7.2f}, {pred.high:7.2f}] "
+                  f"{x.mean():8.2f} ± {x.std(ddof=1):4.2f} {100 * error:+6.1f} % {100 * cover:6.0f} % "
+                  f"{n_below:5d} {n_above:5d}")
+    print(f"{plans} plans, {runs} runs: {below} below their interval ({100 * below / runs:.1f} %), {above} above "
+          f"({100 * above / runs:.1f} %); coverage within 80-98 % on {in_range} plans; largest error {100 * worst:.1f} %")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--plans", type=int, default=50, help="random learning plans (without --results)")
@@ -62,7 +119,11 @@ def main() -> int:
     ap.add_argument("--model", choices=("cell_model", "paper"), default="cell_model")
     ap.add_argument("--results", type=Path, help="learn from these task results (JSON array) instead")
     ap.add_argument("--time-limit", type=float, default=5.0, help="planner time limit per plan, s")
+    ap.add_argument("--stored", type=Path, nargs="+", metavar="EXPORT_DIR",
+                    help="predict the comparisons these `hrc export` folders hold again, instead of planning and running")
     args = ap.parse_args()
+    if args.stored:
+        return stored(args.stored)
 
     t0 = time.perf_counter()
     results = learning_results(args)
