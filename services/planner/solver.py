@@ -54,6 +54,7 @@ from .search import Decoded, SequenceSearch
 MODES = ("baseline", "synergy", "not-neighbouring")
 _SCALE = 1000  # fixed-point scale of the coupled-duration equation
 SELECTION_SAMPLES = 300  # Monte Carlo runs per candidate plan when a posterior chooses between them
+MIN_SOLVER_TIME = 0.05    # s: CP-SAT's least time, however little of the limit is left
 ALTERNATIVES = 12        # the search's best distinct schedules kept as candidates for that choice
 SEARCH_DRIFT = 0.1       # with a posterior the search scores a schedule also with each agent 10 % slower
 TIMING_SAMPLES = (10, 40)  # Monte Carlo runs timed on a first plan: the cost of the predictions still to come
@@ -391,7 +392,7 @@ class _Builder:
 
 def _run(builder: _Builder, time_limit: float, num_workers: int, seed: int, log: bool):
     solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = max(0.05, time_limit)
+    solver.parameters.max_time_in_seconds = max(MIN_SOLVER_TIME, time_limit)
     solver.parameters.num_workers = num_workers
     solver.parameters.random_seed = seed
     solver.parameters.log_search_progress = log
@@ -481,7 +482,8 @@ def solve_goal(
     With a posterior (the cell model) the report also has ``prediction``: the mean makespan and the
     90 % interval of one run from ``samples`` Monte Carlo runs of the evaluator (prediction.py).
 
-    ``time_limit`` (s) bounds the whole call. In ``synergy`` mode up to ``baseline_fraction`` of it goes
+    ``time_limit`` (s) bounds the whole call; in ``baseline`` mode, if CP-SAT finds no schedule within it,
+    the plan is the greedy one (``source`` greedy). In ``synergy`` mode up to ``baseline_fraction`` of it goes
     to the baseline CP-SAT plan, the search runs until ``search_fraction`` of it, CP-SAT the rest but what
     the predictions after it will take (timed on a first plan; the candidates scored are as many as fit). In
     ``not-neighbouring`` mode the pairs are ``avoid_pairs``, else the goal's ``not_neighbouring`` list,
@@ -519,12 +521,15 @@ def solve_goal(
     # the time limit too: timed on a first plan of this goal, CP-SAT's share is cut by what they will take.
     predicting = bool(model.posterior and samples)
     choosing = mode == "synergy" and predicting
-    # the synergy mode's search; in the other modes only for a greedy plan to time the prediction on
+    # The synergy mode's search. In the other modes a greedy plan: the prediction is timed on it, and in
+    # baseline mode it is the plan returned if CP-SAT finds none in its time (a loaded machine, a short
+    # limit: a valid plan beats a refusal).
     search = SequenceSearch(tasks, model if mode == "synergy" else planning, seed=seed) \
-        if mode == "synergy" or predicting else None
+        if mode in ("synergy", "baseline") or predicting else None
     greedy = search.greedy_candidate() if search is not None else None
-    first = search.decode(greedy) if predicting else None
-    prediction_cost = _PredictionCost.timed(plan_of(first), model, seed) if first is not None else _PredictionCost()
+    first = search.decode(greedy) if greedy is not None else None
+    timed = predicting and first is not None
+    prediction_cost = _PredictionCost.timed(plan_of(first), model, seed) if timed else _PredictionCost()
 
     if mode == "synergy":
         base = _Builder(tasks, model, "baseline", time_unit)
@@ -574,6 +579,10 @@ def solve_goal(
     if decoded is not None:
         plan = plan_of(decoded)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "search"))
+    proven = status in (cp_model.INFEASIBLE, cp_model.MODEL_INVALID)
+    if not candidates and mode == "baseline" and first is not None and not proven:
+        plan = plan_of(first)
+        candidates.append((evaluate_plan(plan, model).makespan, plan, "greedy"))
     if not candidates:
         raise PlanningError(_failure(status, mode, time_limit))
     if choosing:

@@ -185,6 +185,19 @@ def test_the_time_limit_bounds_the_whole_call_with_its_predictions(data_dir, mos
     assert plan.planner["source"] in plan.planner["candidates"]
 
 
+def test_a_baseline_cp_sat_has_no_time_for_is_the_greedy_plan(mosaic_goal, authors_model, monkeypatch):
+    """Under load or with a short limit CP-SAT can end without a schedule (test_compare's 1 s limit did
+    on a busy machine: "planner (baseline): no plan found within 1 s"). A baseline plan then is the
+    greedy one, valid and reported as such, instead of a refusal. Here CP-SAT is given no time at all."""
+    import services.planner.solver as solver
+
+    monkeypatch.setattr(solver, "MIN_SOLVER_TIME", 0.0)
+    plan = solve_goal(mosaic_goal, authors_model, "baseline", time_limit=1e-6)
+    assert plan.planner["source"] == "greedy" and plan.planner["status"] == "FEASIBLE"
+    _assert_valid(plan, mosaic_goal, authors_model)
+    assert plan.planner["predicted_makespan"] == pytest.approx(evaluate_plan(plan, authors_model).makespan, abs=1e-3)
+
+
 def test_plan_matches_the_plan_schema(toy):
     schemas = pytest.importorskip("services.runtime.schemas")
     props, model = toy
