@@ -33,13 +33,13 @@ import numpy as np
 from benchlib import REPO
 
 from services.hrc.experiment import COMPARE_PREFIX
-from services.planner.plan import plan_from_dict
-from services.planner.prediction import predict
-from services.runtime.collections.plan_runs import executed_makespan
-from services.runtime.extjson import ExtJsonError, read_documents
 from services.planner.goal import goal_from_dict, read_goal_file, task_properties_from_documents
 from services.planner.model import CellModel
+from services.planner.plan import plan_from_dict
+from services.planner.prediction import predict
 from services.planner.solver import solve_goal
+from services.runtime.collections.plan_runs import executed_makespan
+from services.runtime.extjson import ExtJsonError, read_documents
 from services.statistics import fit
 from sim.cell import Cell
 from sim.experiment import run_experiment
@@ -79,8 +79,7 @@ def stored_comparisons(folder: Path) -> tuple[CellModel, dict[str, tuple[dict, l
     for run in runs:
         recipe = str(run.get("recipe", ""))
         if recipe.startswith(COMPARE_PREFIX) and run.get("status") == "finished":
-            plan, executed = compared.setdefault(recipe.rsplit("-", 1)[0], (run["plan"], []))
-            executed.append(executed_makespan(run)[0])
+            compared.setdefault(recipe.rsplit("-", 1)[0], (run["plan"], []))[1].append(executed_makespan(run)[0])
     if not compared:
         raise SystemExit(f"{folder}: no finished comparison run in plan_runs.json")
     return CellModel.from_cell_model(fitted.cell_model, fitted.task_durations), compared

@@ -869,11 +869,12 @@ def topology(tmp_path):
         t.close()
 
 
-def flows(publisher, key: str, received: list[str], timeout: float = 10.0) -> bool:
-    """Publish `key` until it arrives (declarations take a moment to cross the routers)."""
+def flows(publisher, key: str, *received: list[str], timeout: float = 10.0) -> bool:
+    """Publish `key` until every subscriber in `received` has it (declarations take a moment to cross
+    the routers, and each subscriber's crosses on its own)."""
     def attempt():
         publisher.put(key, b"{}")
-        return eventually(lambda: key in received, timeout=0.25)
+        return eventually(lambda: all(key in r for r in received), timeout=0.25)
     return bool(eventually(attempt, timeout=timeout, every=0))
 
 
@@ -930,7 +931,7 @@ def test_only_the_task_manager_publishes_results(topology):
     at_statistics = t.record(t.client("site", "statistics"), "statistics", "hrc/*/results/stored")
     at_dispatcher = t.record(t.client("cell", "dispatcher"), "dispatcher", "hrc/*/results/stored")
     task_manager = t.client("cell", "task_manager")
-    assert flows(task_manager, RESULTS, at_statistics) and eventually(lambda: RESULTS in at_dispatcher)
+    assert flows(task_manager, RESULTS, at_statistics, at_dispatcher)
     at_statistics.clear(), at_dispatcher.clear()
     forgers = [t.client("cell", i) for i in ("dispatcher", "executor", HMI, "operator")]
     forgers += [t.client("site", i) for i in ("api", "planner", "operator")]
