@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from benchlib import REPO
 
-from services.hrc.experiment import COMPARE_PREFIX
+from services.hrc.experiment import COMPARE_PREFIX, Comparison
 from services.planner.goal import goal_from_dict, read_goal_file, task_properties_from_documents
 from services.planner.model import CellModel
 from services.planner.plan import plan_from_dict
@@ -66,44 +66,48 @@ def cell_plan(plan) -> tuple[dict[str, list[str]], dict[tuple[str, int], list[tu
     return orders, {k: v for k, v in waits.items() if v}
 
 
-def stored_comparisons(folder: Path) -> tuple[CellModel, dict[str, tuple[dict, list[float]]]]:
-    """An export's cell model, fitted on its learning results, and its comparisons: per
-    cmp-<stamp>-<mode>, the plan and the executed makespans of its finished runs."""
+def stored_comparisons(folder: Path) -> tuple[CellModel, dict[str, dict[str, tuple[dict, list[float]]]]]:
+    """An export's cell model, fitted on its learning results, and its comparisons: per cmp-<stamp>
+    and mode, the plan and the executed makespans of its finished runs."""
     try:
         results = read_documents(folder / "task_results.json")
         runs = read_documents(folder / "plan_runs.json")
     except ExtJsonError as exc:
         raise SystemExit(f"{exc} (give folders written by `hrc export --out`)") from None
     fitted = fit([d for d in results if not str(d.get("recipe", "")).startswith(COMPARE_PREFIX)], "robust")
-    compared: dict[str, tuple[dict, list[float]]] = {}
+    compared: dict[str, dict[str, tuple[dict, list[float]]]] = {}
     for run in runs:
         recipe = str(run.get("recipe", ""))
         if recipe.startswith(COMPARE_PREFIX) and run.get("status") == "finished":
-            compared.setdefault(recipe.rsplit("-", 1)[0], (run["plan"], []))[1].append(executed_makespan(run)[0])
+            stamp, mode, _ = recipe.rsplit("-", 2)   # cmp-<stamp>-<mode>-<k>
+            compared.setdefault(stamp, {}).setdefault(mode, (run["plan"], []))[1].append(executed_makespan(run)[0])
     if not compared:
         raise SystemExit(f"{folder}: no finished comparison run in plan_runs.json")
     return CellModel.from_cell_model(fitted.cell_model, fitted.task_durations), compared
 
 
 def stored(exports: list[Path]) -> int:
-    """The stored comparisons of each export predicted again (see the module's text)."""
+    """The stored comparisons of each export predicted again (see the module's text), with the
+    comparison report's own error and coverage (services.hrc.experiment.Comparison)."""
     loaded = [(f.parent.name if f.name == "export" else f.name, *stored_comparisons(f)) for f in exports]
     below = above = runs = in_range = plans = 0
     worst = 0.0
     print(f"{'export':<14} {'plan':<9} {'predicted':>9} {'90 % interval':>18} {'executed':>15} {'error':>7} "
           f"{'coverage':>8} {'below':>5} {'above':>5}")
     for name, model, compared in loaded:
-        for key, (plan, executed) in sorted(compared.items()):
-            pred = predict(plan_from_dict(plan), model)
-            x = np.array(executed)
-            n_below, n_above = int((x < pred.low).sum()), int((x > pred.high).sum())
-            cover = 1 - (n_below + n_above) / x.size
-            error = pred.mean / x.mean() - 1
-            below, above, runs, plans = below + n_below, above + n_above, runs + x.size, plans + 1
-            in_range, worst = in_range + (0.8 <= cover <= 0.98), max(worst, abs(error))
-            print(f"{name:<14.14} {key.rsplit('-', 1)[1]:<9} {pred.mean:9.2f} [{pred.low:7.2f}, {pred.high:7.2f}] "
-                  f"{x.mean():8.2f} ± {x.std(ddof=1):4.2f} {100 * error:+6.1f} % {100 * cover:6.0f} % "
-                  f"{n_below:5d} {n_above:5d}")
+        for modes in (compared[stamp] for stamp in sorted(compared)):
+            predicted = {m: predict(plan_from_dict(plan), model) for m, (plan, _) in modes.items()}
+            cmp = Comparison(plans={m: {"planner": {"predicted_makespan": p.point, "prediction": p.to_dict()}}
+                                    for m, p in predicted.items()},
+                             recipes={}, executed={m: executed for m, (_, executed) in modes.items()}, wall=0.0)
+            for mode in sorted(modes):
+                (low, high), (mean, sd), x = cmp.interval(mode), cmp.stats(mode), np.array(cmp.executed[mode])
+                n_below, n_above = int((x < low).sum()), int((x > high).sum())
+                below, above, runs, plans = below + n_below, above + n_above, runs + x.size, plans + 1
+                in_range, worst = in_range + (0.8 <= cmp.coverage(mode) <= 0.98), max(worst, abs(cmp.error(mode)))
+                print(f"{name:<14.14} {mode:<9} {cmp.predicted(mode):9.2f} [{low:7.2f}, {high:7.2f}] {mean:8.2f} ± "
+                      f"{sd:4.2f} {100 * cmp.error(mode):+6.1f} % {100 * cmp.coverage(mode):6.0f} % "
+                      f"{n_below:5d} {n_above:5d}")
     print(f"{plans} plans, {runs} runs: {below} below their interval ({100 * below / runs:.1f} %), {above} above "
           f"({100 * above / runs:.1f} %); coverage within 80-98 % on {in_range} plans; largest error {100 * worst:.1f} %")
     return 0
