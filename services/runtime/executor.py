@@ -9,7 +9,7 @@ agent it serves, an Executor
   the same result again (a restarted task manager asks again); a goal asked again while it is
   current or waiting is not started twice;
 - on `executor_cancel` of the current goal asks the subclass to stop it (the result follows
-  with outcome 0), of a waiting one answers outcome 0 at once.
+  with outcome 0), of a waiting one or one not received yet answers outcome 0 at once.
 
 A subclass implements only what is its own: `begin(job)` starts the work of the agent's
 current job, and it calls `finish(job, outcome, t_start, t_end)` when the work ends (and
@@ -195,23 +195,28 @@ class Executor:
     def on_cancel(self, agent: str, msg: dict[str, Any]) -> None:
         gid, reason = msg["goal_id"], msg.get("reason") or "cancelled"
         with self._lock:
-            cur = self.state.current.get(agent)
+            st = self.state
+            cur = st.current.get(agent)
             if cur is not None and cur.goal_id == gid:
                 if not self.cancel(cur, reason):
                     self.finish(cur, 0, reason=f"cancelled: {reason}")
                 return
-            waiting = self.state.waiting.get(agent, [])
-            for i, job in enumerate(waiting):
-                if job.goal_id == gid:
-                    del waiting[i]
-                    t = self.now()
-                    result = {"goal_id": gid, "outcome": 0, "t_start": t, "t_end": t,
-                              "reason": f"cancelled before it was started: {reason}"}
-                    self.state.remember(result)
-                    self.saved()
-                    self._publish(agent, "result", result)
-                    return
-            log.info("cancel of a goal that is not active ignored", extra={"goal_id": gid})
+            if gid in st.finished:
+                log.info("cancel of a finished goal ignored", extra={"goal_id": gid})
+                return
+            waiting = st.waiting.get(agent, [])
+            queued = [j for j in waiting if j.goal_id == gid]
+            for job in queued:
+                waiting.remove(job)
+            # A goal not seen yet is cancelled all the same: goal and cancel come from different
+            # services on different keys, so the cancel may overtake its goal; the goal, when it
+            # comes, is answered with this result instead of being started.
+            t = self.now()
+            result = {"goal_id": gid, "outcome": 0, "t_start": t, "t_end": t,
+                      "reason": f"cancelled before it was {'started' if queued else 'received'}: {reason}"}
+            st.remember(result)
+            self.saved()
+            self._publish(agent, "result", result)
 
     def _next(self, agent: str) -> Job | None:
         waiting = self.state.waiting.get(agent) or []

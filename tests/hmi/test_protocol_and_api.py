@@ -67,7 +67,13 @@ def test_executor_protocol_on_the_bus(hmi, probe, make_goal):
     probe.publish(h.goal_key("cancel"), {"goal_id": "g-2", "reason": "operator absent"}, "executor_cancel")
     r2 = probe.wait(result_key, lambda m: m["goal_id"] == "g-2")
     assert r2["outcome"] == 0 and r2["reason"] == "cancelled: operator absent" and r2["t_end"] >= r2["t_start"]
-    probe.publish(h.goal_key("cancel"), {"goal_id": "never-seen"}, "executor_cancel")  # ignored
+    # a cancel that overtook its goal: answered at once, and the goal is then not started
+    probe.publish(h.goal_key("cancel"), {"goal_id": "never-seen"}, "executor_cancel")
+    rn = probe.wait(result_key, lambda m: m["goal_id"] == "never-seen")
+    assert rn["outcome"] == 0 and rn["reason"] == "cancelled before it was received: cancelled"
+    probe.publish(h.goal_key(), make_goal("never-seen"), "executor_goal")
+    wait_until(lambda: [m["goal_id"] for m in probe.seen(result_key)].count("never-seen") == 2, 5,
+               what="the late goal answered with its cancel's result")
     assert h.state()["current"] is None
 
     # -- problem via the API
@@ -78,9 +84,9 @@ def test_executor_protocol_on_the_bus(hmi, probe, make_goal):
     r4 = probe.wait(result_key, lambda m: m["goal_id"] == "g-4")
     assert r4["outcome"] == 0 and r4["reason"] == "gripper of the robot blocks the bin"
 
-    # exactly one result per goal_id (plus the one deliberate re-answer of g-1)
+    # exactly one result per goal_id (plus the deliberate re-answers of g-1 and of the late goal)
     ids = [m["goal_id"] for m in probe.seen(result_key)]
-    assert sorted(ids) == ["g-1", "g-1", "g-2", "g-3", "g-4"], ids
+    assert sorted(ids) == ["g-1", "g-1", "g-2", "g-3", "g-4", "never-seen", "never-seen"], ids
     api.close()
 
 

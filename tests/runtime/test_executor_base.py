@@ -1,6 +1,6 @@
 """The executor base class (services/runtime/executor.py) on the in-process bus: one goal at a
 time per agent in order of arrival, one result per goal, a repeat answered with the same result,
-cancel of the current and of a waiting goal, goals for another agent refused, state that
+cancel of the current, of a waiting goal and of one not received yet, goals for another agent refused, state that
 survives a restart."""
 from __future__ import annotations
 
@@ -67,6 +67,18 @@ def test_cancel_current_and_waiting_and_foreign_goals(net):
     assert current["goal_id"] == "c1" and current["outcome"] == 0 and "timeout" in current["reason"]
     tm.publish(contract.EXECUTOR_GOAL, goal("x", agent="someone_else"), agent=ROBOT)
     assert "someone_else" in errors.get(timeout=5)["error"]["reason"]
+    assert ex.current(ROBOT) is None
+
+
+def test_a_cancel_that_overtakes_its_goal_cancels_it(net):
+    network, cfg, tm, results = net
+    ex = ScriptedExecutor([ROBOT], default=30.0)
+    ex.attach(network.bus(cfg, "executor"))
+    tm.publish(contract.EXECUTOR_CANCEL, {"goal_id": "late", "reason": "plan cancelled"}, agent=ROBOT)
+    cancelled = results.get(timeout=5)
+    assert cancelled["goal_id"] == "late" and cancelled["outcome"] == 0 and "before it was received" in cancelled["reason"]
+    tm.publish(contract.EXECUTOR_GOAL, goal("late"), agent=ROBOT)  # the goal, after its cancel
+    assert results.get(timeout=5) == cancelled
     assert ex.current(ROBOT) is None
 
 
