@@ -157,6 +157,12 @@ def start(logdir, request):
     yield _start
     for p in procs:
         p.stop()
+    rep = getattr(request.node, "rep_call", None)  # set by conftest's makereport hook
+    if rep is not None and rep.failed:  # what CI shows of a failure is all there is to go on
+        for p in procs:
+            lines = p.output().splitlines()
+            print(f"== {p.log.name}: last {min(len(lines), 12)} of {len(lines)} lines\n"
+                  + "\n".join(line[:300] for line in lines[-12:]))
 
 
 @pytest.fixture
