@@ -1,7 +1,7 @@
 """The executor base class (services/runtime/executor.py) on the in-process bus: one goal at a
 time per agent in order of arrival, one result per goal, a repeat answered with the same result,
-cancel of the current, of a waiting goal and of one not received yet, goals for another agent refused, state that
-survives a restart."""
+cancel of the current goal, of a waiting one and of one not received yet, goals for another agent
+refused, state that survives a restart."""
 from __future__ import annotations
 
 import queue
@@ -76,7 +76,8 @@ def test_a_cancel_that_overtakes_its_goal_cancels_it(net):
     ex.attach(network.bus(cfg, "executor"))
     tm.publish(contract.EXECUTOR_CANCEL, {"goal_id": "late", "reason": "plan cancelled"}, agent=ROBOT)
     cancelled = results.get(timeout=5)
-    assert cancelled["goal_id"] == "late" and cancelled["outcome"] == 0 and "before it was received" in cancelled["reason"]
+    assert cancelled["goal_id"] == "late" and cancelled["outcome"] == 0
+    assert cancelled["reason"] == "cancelled before it was received: plan cancelled"
     tm.publish(contract.EXECUTOR_GOAL, goal("late"), agent=ROBOT)  # the goal, after its cancel
     assert results.get(timeout=5) == cancelled
     assert ex.current(ROBOT) is None
