@@ -105,6 +105,7 @@ class Bus:
                     raise zenoh.ZError(f"{str(exc).split('  at ')[0]} (or the router refused identity "
                                        f"{self.identity!r}: password from HRC_ZENOH_PASSWORD or "
                                        f"{access.password_file(cfg.credentials_path, self.identity)})") from None
+        schemas.names()  # compiles every validator now, not while a service's first message waits (~10 ms)
         self._entities: list[Any] = []
         self._queues: list[queue.Queue] = []
         self._threads: list[threading.Thread] = []
