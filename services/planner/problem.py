@@ -43,6 +43,16 @@ def prepare_tasks(goal: Goal, model: CellModel) -> list[ProblemTask]:
     return tasks
 
 
+def kept_apart(pairs: Iterable[tuple[str, str]], x: ProblemTask, a: str, y: ProblemTask, b: str) -> bool:
+    """Whether not-neighbouring ``pairs`` (task ids or the names the agents execute) forbid x on agent a
+    to overlap y on agent b (only tasks of different agents can overlap)."""
+    if a == b:
+        return False
+    def is_(key: str, t: ProblemTask, agent: str) -> bool:
+        return key == t.id or key == t.options[agent]
+    return any((is_(u, x, a) and is_(v, y, b)) or (is_(v, x, a) and is_(u, y, b)) for u, v in pairs)
+
+
 def followers(tasks: list[ProblemTask]) -> dict[str, str]:
     """id of a task -> id of the task that must directly follow it on the same agent."""
     return {t.directly_after: t.id for t in tasks if t.directly_after}

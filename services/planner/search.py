@@ -22,7 +22,7 @@ from typing import Sequence
 
 from .evaluator import Deadlock, model_coupling, simulate
 from .model import CellModel
-from .problem import ProblemTask, descendants, followers, interchangeable_groups
+from .problem import ProblemTask, descendants, followers, interchangeable_groups, kept_apart
 
 
 @dataclass
@@ -131,6 +131,25 @@ class SequenceSearch:
         ids = [t.id for t in tasks]
         prec = {t.id: tuple(dict.fromkeys(tuple(t.precedence) + tuple(sorted(cand.waits.get(t.id, ()))))) for t in tasks}
         return Decoded(max(end), dict(zip(ids, assign)), dict(zip(ids, start)), dict(zip(ids, end)), prec)
+
+    def decode_apart(self, cand: Candidate, pairs: Sequence[tuple[str, str]]
+                     ) -> tuple[Decoded, list[tuple[str, str]]] | None:
+        """The schedule of ``cand`` with the not-neighbouring ``pairs`` kept apart, and the task pairs they
+        separate under its assignment: while two such tasks overlap, the one that starts later waits for
+        the other. Each wait agrees with the schedule it is added to, so it never deadlocks; None if
+        ``cand`` itself does."""
+        cand = cand.copy()
+        while (d := self.decode(cand)) is not None:
+            s, e = d.t_start, d.t_end
+            apart = [(x.id, y.id) for i, x in enumerate(self.tasks) for y in self.tasks[i + 1:]
+                     if kept_apart(pairs, x, d.assignment[x.id], y, d.assignment[y.id])]
+            clashes = [(max(s[x], s[y]), *sorted((x, y), key=lambda k: (s[k], self.index[k]), reverse=True))
+                       for x, y in apart if s[x] < e[y] and s[y] < e[x]]
+            if not clashes:
+                return d, apart
+            _, later, earlier = min(clashes)
+            cand.waits.setdefault(later, set()).add(earlier)
+        return None
 
     def cost(self, cand: Candidate) -> float:
         """The makespan; with `drift`, its mean over the model's speeds and each agent in turn `drift`

@@ -48,7 +48,7 @@ from .goal import Goal
 from .model import CellModel, not_neighbouring_pairs
 from .plan import Plan, PlannedTask, new_recipe_id
 from .prediction import DEFAULT_SAMPLES, predict
-from .problem import ProblemTask, descendants, followers, interchangeable_groups, prepare_tasks
+from .problem import ProblemTask, descendants, followers, interchangeable_groups, kept_apart, prepare_tasks
 from .search import Decoded, SequenceSearch
 
 MODES = ("baseline", "synergy", "not-neighbouring")
@@ -190,15 +190,11 @@ class _Builder:
         m.minimize(self.makespan)
 
     def _add_not_neighbouring(self) -> None:
-        def matches(key: str, k: int, a: str) -> bool:
-            return key == self.tasks[k].id or key == self.tasks[k].options[a]
-
         for i in range(self.n):
             for j in range(i + 1, self.n):
                 for a in self.tasks[i].options:
                     for b in self.tasks[j].options:
-                        if a != b and any((matches(x, i, a) and matches(y, j, b)) or (matches(y, i, a) and matches(x, j, b))
-                                          for x, y in self.pairs):
+                        if kept_apart(self.pairs, self.tasks[i], a, self.tasks[j], b):
                             self.m.add_no_overlap([self.intervals[i][a], self.intervals[j][b]])
                             self.separations.append((i, a, j, b))
 
@@ -482,10 +478,11 @@ def solve_goal(
     With a posterior (the cell model) the report also has ``prediction``: the mean makespan and the
     90 % interval of one run from ``samples`` Monte Carlo runs of the evaluator (prediction.py).
 
-    ``time_limit`` (s) bounds the whole call; in ``baseline`` mode, if CP-SAT finds no schedule within it,
-    the plan is the greedy one (``source`` greedy). In ``synergy`` mode up to ``baseline_fraction`` of it goes
-    to the baseline CP-SAT plan, the search runs until ``search_fraction`` of it, CP-SAT the rest but what
-    the predictions after it will take (timed on a first plan; the candidates scored are as many as fit). In
+    ``time_limit`` (s) bounds the whole call; in ``baseline`` and ``not-neighbouring`` mode, if CP-SAT finds
+    no schedule within it, the plan is the greedy one (``source`` greedy; its pairs kept apart by waits).
+    In ``synergy`` mode up to ``baseline_fraction`` of it goes to the baseline CP-SAT plan, the search runs
+    until ``search_fraction`` of it, CP-SAT the rest but what the predictions after it will take (timed on
+    a first plan; the candidates scored are as many as fit). In
     ``not-neighbouring`` mode the pairs are ``avoid_pairs``, else the goal's ``not_neighbouring`` list,
     else the task-name pairs whose synergy reaches ``avoid_threshold``.
     """
@@ -521,13 +518,12 @@ def solve_goal(
     # the time limit too: timed on a first plan of this goal, CP-SAT's share is cut by what they will take.
     predicting = bool(model.posterior and samples)
     choosing = mode == "synergy" and predicting
-    # The synergy mode's search. In the other modes a greedy plan: the prediction is timed on it, and in
-    # baseline mode it is the plan returned if CP-SAT finds none in its time (a loaded machine, a short
-    # limit: a valid plan beats a refusal).
-    search = SequenceSearch(tasks, model if mode == "synergy" else planning, seed=seed) \
-        if mode in ("synergy", "baseline") or predicting else None
-    greedy = search.greedy_candidate() if search is not None else None
-    first = search.decode(greedy) if greedy is not None else None
+    # The synergy mode's search. In the other modes a greedy plan: the prediction is timed on it, and it
+    # is the plan returned if CP-SAT finds none in its time (a loaded machine, a short limit: a valid plan
+    # beats a refusal), in not-neighbouring mode with its pairs kept apart by waits.
+    search = SequenceSearch(tasks, model if mode == "synergy" else planning, seed=seed)
+    greedy = search.greedy_candidate()
+    first = search.decode(greedy)
     timed = predicting and first is not None
     prediction_cost = _PredictionCost.timed(plan_of(first), model, seed) if timed else _PredictionCost()
 
@@ -580,9 +576,13 @@ def solve_goal(
         plan = plan_of(decoded)
         candidates.append((evaluate_plan(plan, model).makespan, plan, "search"))
     proven = status in (cp_model.INFEASIBLE, cp_model.MODEL_INVALID)
-    if not candidates and mode == "baseline" and first is not None and not proven:
-        plan = plan_of(first)
-        candidates.append((evaluate_plan(plan, model).makespan, plan, "greedy"))
+    if not candidates and mode != "synergy" and not proven:
+        apart = search.decode_apart(greedy, pairs)  # baseline: no pairs, the greedy schedule as it is
+        if apart is not None:
+            d, separations = apart
+            plan = Plan(tasks=_planned_tasks(tasks, d.assignment, d.t_start, d.t_end, separations, keep_waits=False),
+                        recipe=recipe, cell=cell)
+            candidates.append((evaluate_plan(plan, model).makespan, plan, "greedy"))
     if not candidates:
         raise PlanningError(_failure(status, mode, time_limit))
     if choosing:

@@ -134,18 +134,22 @@ def test_not_neighbouring_pairs_never_overlap(toy):
     assert free.planner["objective"] == pytest.approx(7.0)
 
 
-def test_mosaic_not_neighbouring_respected(mosaic_goal, authors_model):
-    pairs = [("pick_blue_box", "pick_blue_box"), ("place_blue_box_human_right_arm", "place_orange_box")]
-    plan = solve_goal(mosaic_goal, authors_model, "not-neighbouring", time_limit=2, avoid_pairs=pairs)
-    _assert_valid(plan, mosaic_goal, authors_model)
+MOSAIC_PAIRS = [("pick_blue_box", "pick_blue_box"), ("place_blue_box_human_right_arm", "place_orange_box")]
+
+
+def _overlapping_pairs(plan, pairs) -> tuple[int, list]:
+    """(the agents' task pairs that `pairs` name, those of them that overlap in the planned times)"""
     t = _times(plan)
-    checked = 0
-    for a in plan.tasks:
-        for b in plan.tasks:
-            if a.agent != b.agent and ((a.name, b.name) in pairs or (b.name, a.name) in pairs):
-                checked += 1
-                assert min(t[a.id][1], t[b.id][1]) <= max(t[a.id][0], t[b.id][0]) + 1e-9, (a.id, b.id)
-    assert checked > 0
+    named = [(a.id, b.id) for a in plan.tasks for b in plan.tasks
+             if a.agent != b.agent and ((a.name, b.name) in pairs or (b.name, a.name) in pairs)]
+    return len(named), [(x, y) for x, y in named if min(t[x][1], t[y][1]) > max(t[x][0], t[y][0]) + 1e-9]
+
+
+def test_mosaic_not_neighbouring_respected(mosaic_goal, authors_model):
+    plan = solve_goal(mosaic_goal, authors_model, "not-neighbouring", time_limit=2, avoid_pairs=MOSAIC_PAIRS)
+    _assert_valid(plan, mosaic_goal, authors_model)
+    named, overlapping = _overlapping_pairs(plan, MOSAIC_PAIRS)
+    assert named > 0 and overlapping == []
 
 
 def test_mosaic_synergy_beats_the_authors_synergistic_plan(data_dir, mosaic_goal, authors_model):
@@ -196,6 +200,29 @@ def test_a_baseline_cp_sat_has_no_time_for_is_the_greedy_plan(mosaic_goal, autho
     assert plan.planner["source"] == "greedy" and plan.planner["status"] == "FEASIBLE"
     _assert_valid(plan, mosaic_goal, authors_model)
     assert plan.planner["predicted_makespan"] == pytest.approx(evaluate_plan(plan, authors_model).makespan, abs=1e-3)
+
+
+def test_a_not_neighbouring_cp_sat_has_no_time_for_is_the_greedy_plan_kept_apart(mosaic_goal, authors_model,
+                                                                                    monkeypatch):
+    """As in baseline mode, but the greedy schedule overlaps the pairs: its later task of each such pair
+    waits for the other, and every named pair is ordered by a precedence, so dispatch keeps them apart."""
+    import services.planner.solver as solver
+
+    monkeypatch.setattr(solver, "MIN_SOLVER_TIME", 0.0)
+    greedy = solve_goal(mosaic_goal, authors_model, "baseline", time_limit=1e-6)
+    assert _overlapping_pairs(greedy, MOSAIC_PAIRS)[1], "the greedy schedule itself must overlap the pairs"
+    plan = solve_goal(mosaic_goal, authors_model, "not-neighbouring", time_limit=1e-6, avoid_pairs=MOSAIC_PAIRS)
+    assert plan.planner["source"] == "greedy" and plan.planner["status"] == "FEASIBLE"
+    _assert_valid(plan, mosaic_goal, authors_model)
+    named, overlapping = _overlapping_pairs(plan, MOSAIC_PAIRS)
+    assert named > 0 and overlapping == []
+    by_id = {t.id: t for t in plan.tasks}
+    t = _times(plan)
+    for a in plan.tasks:
+        for b in plan.tasks:
+            if a.agent != b.agent and ((a.name, b.name) in MOSAIC_PAIRS or (b.name, a.name) in MOSAIC_PAIRS) \
+                    and t[a.id][0] <= t[b.id][0]:
+                assert a.id in by_id[b.id].precedence, (a.id, b.id)
 
 
 def test_plan_matches_the_plan_schema(toy):
