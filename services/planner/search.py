@@ -139,16 +139,20 @@ class SequenceSearch:
         the other. Each wait agrees with the schedule it is added to, so it never deadlocks; None if
         ``cand`` itself does."""
         cand = cand.copy()
-        while (d := self.decode(cand)) is not None:
+        d = self.decode(cand)
+        if d is None:
+            return None
+        apart = [(x.id, y.id) for i, x in enumerate(self.tasks) for y in self.tasks[i + 1:]
+                 if kept_apart(pairs, x, d.assignment[x.id], y, d.assignment[y.id])]  # waits keep the assignment
+        while d is not None:
             s, e = d.t_start, d.t_end
-            apart = [(x.id, y.id) for i, x in enumerate(self.tasks) for y in self.tasks[i + 1:]
-                     if kept_apart(pairs, x, d.assignment[x.id], y, d.assignment[y.id])]
             clashes = [(max(s[x], s[y]), *sorted((x, y), key=lambda k: (s[k], self.index[k]), reverse=True))
                        for x, y in apart if s[x] < e[y] and s[y] < e[x]]
             if not clashes:
                 return d, apart
             _, later, earlier = min(clashes)
             cand.waits.setdefault(later, set()).add(earlier)
+            d = self.decode(cand)
         return None
 
     def cost(self, cand: Candidate) -> float:
