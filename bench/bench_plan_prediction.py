@@ -32,13 +32,12 @@ from pathlib import Path
 import numpy as np
 from benchlib import REPO
 
-from services.hrc.experiment import COMPARE_PREFIX, Comparison
+from services.hrc.experiment import COMPARE_PREFIX, Comparison, executed_makespan
 from services.planner.goal import goal_from_dict, read_goal_file, task_properties_from_documents
 from services.planner.model import CellModel
 from services.planner.plan import plan_from_dict
 from services.planner.prediction import predict
 from services.planner.solver import solve_goal
-from services.runtime.collections.plan_runs import executed_makespan
 from services.runtime.extjson import ExtJsonError, read_documents
 from services.statistics import fit
 from sim.cell import Cell
@@ -80,7 +79,7 @@ def stored_comparisons(folder: Path) -> tuple[CellModel, dict[str, dict[str, tup
         recipe = str(run.get("recipe", ""))
         if recipe.startswith(COMPARE_PREFIX) and run.get("status") == "finished":
             stamp, mode, _ = recipe.rsplit("-", 2)   # cmp-<stamp>-<mode>-<k>
-            compared.setdefault(stamp, {}).setdefault(mode, (run["plan"], []))[1].append(executed_makespan(run)[0])
+            compared.setdefault(stamp, {}).setdefault(mode, (run["plan"], []))[1].append(executed_makespan(run))
     if not compared:
         raise SystemExit(f"{folder}: no finished comparison run in plan_runs.json")
     return CellModel.from_cell_model(fitted.cell_model, fitted.task_durations), compared
@@ -90,8 +89,7 @@ def stored(exports: list[Path]) -> int:
     """The stored comparisons of each export predicted again (see the module's text), with the
     comparison report's own error and coverage (services.hrc.experiment.Comparison)."""
     loaded = [(f.parent.name if f.name == "export" else f.name, *stored_comparisons(f)) for f in exports]
-    below = above = runs = in_range = plans = 0
-    worst = 0.0
+    rows = []  # per plan: runs below, runs above, runs, coverage within 80-98 %, |error|
     print(f"{'export':<14} {'plan':<9} {'predicted':>9} {'90 % interval':>18} {'executed':>15} {'error':>7} "
           f"{'coverage':>8} {'below':>5} {'above':>5}")
     for name, model, compared in loaded:
@@ -102,13 +100,14 @@ def stored(exports: list[Path]) -> int:
                              recipes={}, executed={m: executed for m, (_, executed) in modes.items()}, wall=0.0)
             for mode in sorted(modes):
                 (low, high), (mean, sd), x = cmp.interval(mode), cmp.stats(mode), np.array(cmp.executed[mode])
-                n_below, n_above = int((x < low).sum()), int((x > high).sum())
-                below, above, runs, plans = below + n_below, above + n_above, runs + x.size, plans + 1
-                in_range, worst = in_range + (0.8 <= cmp.coverage(mode) <= 0.98), max(worst, abs(cmp.error(mode)))
+                rows.append((int((x < low).sum()), int((x > high).sum()), x.size,
+                             0.8 <= cmp.coverage(mode) <= 0.98, abs(cmp.error(mode))))
                 print(f"{name:<14.14} {mode:<9} {cmp.predicted(mode):9.2f} [{low:7.2f}, {high:7.2f}] {mean:8.2f} ± "
                       f"{sd:4.2f} {100 * cmp.error(mode):+6.1f} % {100 * cmp.coverage(mode):6.0f} % "
-                      f"{n_below:5d} {n_above:5d}")
-    print(f"{plans} plans, {runs} runs: {below} below their interval ({100 * below / runs:.1f} %), {above} above "
+                      f"{rows[-1][0]:5d} {rows[-1][1]:5d}")
+    below, above, runs, in_range = (sum(r[k] for r in rows) for k in range(4))
+    worst = max(r[4] for r in rows)
+    print(f"{len(rows)} plans, {runs} runs: {below} below their interval ({100 * below / runs:.1f} %), {above} above "
           f"({100 * above / runs:.1f} %); coverage within 80-98 % on {in_range} plans; largest error {100 * worst:.1f} %")
     return 0
 

@@ -161,8 +161,8 @@ def start(logdir, request):
     if rep is not None and rep.failed:  # what CI shows of a failure is all there is to go on
         for p in procs:
             lines = p.output().splitlines()
-            print(f"== {p.log.name}: last {min(len(lines), 12)} of {len(lines)} lines\n"
-                  + "\n".join(line[:300] for line in lines[-12:]))
+            tail = lines[-12:]
+            print(f"== {p.log.name}: last {len(tail)} of {len(lines)} lines\n" + "\n".join(line[:300] for line in tail))
 
 
 @pytest.fixture

@@ -205,15 +205,15 @@ class Executor:
                 log.info("cancel of a finished goal ignored", extra={"goal_id": gid})
                 return
             waiting = st.waiting.get(agent, [])
-            queued = [j for j in waiting if j.goal_id == gid]
-            for job in queued:
-                waiting.remove(job)
+            queued = next((j for j in waiting if j.goal_id == gid), None)  # on_goal queues a goal once
+            if queued is not None:
+                waiting.remove(queued)
             # A goal not seen yet is cancelled all the same: goal and cancel come from different
             # services on different keys, so the cancel may overtake its goal; the goal, when it
             # comes, is answered with this result instead of being started.
             t = self.now()
             result = {"goal_id": gid, "outcome": 0, "t_start": t, "t_end": t,
-                      "reason": f"cancelled before it was {'started' if queued else 'received'}: {reason}"}
+                      "reason": f"cancelled before it was {'received' if queued is None else 'started'}: {reason}"}
             st.remember(result)
             self.saved()
             self._publish(agent, "result", result)

@@ -137,11 +137,16 @@ def test_not_neighbouring_pairs_never_overlap(toy):
 MOSAIC_PAIRS = [("pick_blue_box", "pick_blue_box"), ("place_blue_box_human_right_arm", "place_orange_box")]
 
 
+def _named_pairs(plan, pairs) -> list[tuple[str, str]]:
+    """The task pairs of different agents that `pairs` name (both orders)."""
+    return [(a.id, b.id) for a in plan.tasks for b in plan.tasks
+            if a.agent != b.agent and ((a.name, b.name) in pairs or (b.name, a.name) in pairs)]
+
+
 def _overlapping_pairs(plan, pairs) -> tuple[int, list]:
     """(the agents' task pairs that `pairs` name, those of them that overlap in the planned times)"""
     t = _times(plan)
-    named = [(a.id, b.id) for a in plan.tasks for b in plan.tasks
-             if a.agent != b.agent and ((a.name, b.name) in pairs or (b.name, a.name) in pairs)]
+    named = _named_pairs(plan, pairs)
     return len(named), [(x, y) for x, y in named if min(t[x][1], t[y][1]) > max(t[x][0], t[y][0]) + 1e-9]
 
 
@@ -189,13 +194,18 @@ def test_the_time_limit_bounds_the_whole_call_with_its_predictions(data_dir, mos
     assert plan.planner["source"] in plan.planner["candidates"]
 
 
-def test_a_baseline_cp_sat_has_no_time_for_is_the_greedy_plan(mosaic_goal, authors_model, monkeypatch):
-    """Under load or with a short limit CP-SAT can end without a schedule (test_compare's 1 s limit did
-    on a busy machine: "planner (baseline): no plan found within 1 s"). A baseline plan then is the
-    greedy one, valid and reported as such, instead of a refusal. Here CP-SAT is given no time at all."""
+@pytest.fixture
+def no_cp_sat_time(monkeypatch):
+    """CP-SAT given no time at all (its least time 0, and a 1e-6 s limit in the calls)."""
     import services.planner.solver as solver
 
     monkeypatch.setattr(solver, "MIN_SOLVER_TIME", 0.0)
+
+
+def test_a_baseline_cp_sat_has_no_time_for_is_the_greedy_plan(mosaic_goal, authors_model, no_cp_sat_time):
+    """Under load or with a short limit CP-SAT can end without a schedule (test_compare's 1 s limit did
+    on a busy machine: "planner (baseline): no plan found within 1 s"). A baseline plan then is the
+    greedy one, valid and reported as such, instead of a refusal."""
     plan = solve_goal(mosaic_goal, authors_model, "baseline", time_limit=1e-6)
     assert plan.planner["source"] == "greedy" and plan.planner["status"] == "FEASIBLE"
     _assert_valid(plan, mosaic_goal, authors_model)
@@ -203,12 +213,9 @@ def test_a_baseline_cp_sat_has_no_time_for_is_the_greedy_plan(mosaic_goal, autho
 
 
 def test_a_not_neighbouring_cp_sat_has_no_time_for_is_the_greedy_plan_kept_apart(mosaic_goal, authors_model,
-                                                                                    monkeypatch):
+                                                                                    no_cp_sat_time):
     """As in baseline mode, but the greedy schedule overlaps the pairs: its later task of each such pair
     waits for the other, and every named pair is ordered by a precedence, so dispatch keeps them apart."""
-    import services.planner.solver as solver
-
-    monkeypatch.setattr(solver, "MIN_SOLVER_TIME", 0.0)
     greedy = solve_goal(mosaic_goal, authors_model, "baseline", time_limit=1e-6)
     assert _overlapping_pairs(greedy, MOSAIC_PAIRS)[1], "the greedy schedule itself must overlap the pairs"
     plan = solve_goal(mosaic_goal, authors_model, "not-neighbouring", time_limit=1e-6, avoid_pairs=MOSAIC_PAIRS)
@@ -218,11 +225,9 @@ def test_a_not_neighbouring_cp_sat_has_no_time_for_is_the_greedy_plan_kept_apart
     assert named > 0 and overlapping == []
     by_id = {t.id: t for t in plan.tasks}
     t = _times(plan)
-    for a in plan.tasks:
-        for b in plan.tasks:
-            if a.agent != b.agent and ((a.name, b.name) in MOSAIC_PAIRS or (b.name, a.name) in MOSAIC_PAIRS) \
-                    and t[a.id][0] <= t[b.id][0]:
-                assert a.id in by_id[b.id].precedence, (a.id, b.id)
+    for x, y in _named_pairs(plan, MOSAIC_PAIRS):
+        if t[x][0] <= t[y][0]:
+            assert x in by_id[y].precedence, (x, y)
 
 
 def test_plan_matches_the_plan_schema(toy):
