@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from services.clients import DispatcherClient, PlannerClient, RunFailed, StatisticsClient
+from services.planner.design import CRITERIA
 from services.runtime import store as st
 from services.runtime.collections import cell_model, plan_runs, task_durations, task_results, task_synergies
 from services.runtime.bus import Bus, NoReply, RemoteError
@@ -203,6 +204,7 @@ class Campaign:
     synergies: list[dict[str, Any]]
     recompute: dict[str, Any]
     strategy: str = "random"
+    criterion: str | None = None            # a designed campaign's (services.planner.design.CRITERIA)
     # per plan (designed, or with a target std_err): executions, max and median std_err of the cell model
     curve: list[dict[str, Any]] | None = None
     choice_seconds: list[float] | None = None
@@ -225,6 +227,8 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
 
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; expected random or designed")
+    if criterion not in CRITERIA:
+        raise ValueError(f"unknown criterion {criterion!r}; expected {' or '.join(CRITERIA)}")
     rng = random.Random(seed)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     dispatcher = DispatcherClient(bus, watch=True)
@@ -282,8 +286,9 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     reply = retrying(stop, "recomputing the statistics", lambda: statistics.recompute({"method": method}))
     durations, synergies = retrying(stop, "reading the statistics", lambda: (
         task_durations.find(store, bare=True), task_synergies.find(store, bare=True)))
-    return Campaign(recipes, wall, results, durations, synergies, reply, strategy, curve if follow else None,
-                    choice or None, stopped, ended)
+    return Campaign(recipes, wall, results, durations, synergies, reply, strategy,
+                    criterion if strategy == "designed" else None, curve if follow else None, choice or None,
+                    stopped, ended)
 
 def ended_summary(camp: Campaign) -> str:
     """'48 finished, 2 aborted (task r3_pick_blue_box failed: …; …)'."""
@@ -343,7 +348,8 @@ def write_outputs(out: Path, cfg: RuntimeConfig, bus: Bus, store: st.Store, camp
         (out / "convergence.png").write_bytes(base64.b64decode(reply["data"]))
         convergence = "convergence.png"
     problems = fig5_violations(synergy_matrix(camp.synergies, ROBOT, HUMAN))
-    lines = [f"# Learning run: {len(camp.recipes)} {camp.strategy} plans (seed {seed})", "",
+    chosen = f", {camp.criterion}-optimal" if camp.criterion else ""
+    lines = [f"# Learning run: {len(camp.recipes)} {camp.strategy} plans (seed {seed}{chosen})", "",
              f"- cell `{cfg.cell}`, {len(camp.recipes)} plans ({ended_summary(camp)}), {camp.results} results "
              f"stored (expected {len(camp.recipes) * TASKS_PER_PLAN} if every plan finished), campaign "
              f"{camp.wall:.1f} s wall"

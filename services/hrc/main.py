@@ -328,11 +328,13 @@ def experiment_learn(
     serve: bool = typer.Option(True, "--serve/--exit", help="keep the REST API and the HMI serving afterwards"),
     method: str = typer.Option("paper", help="statistics method: paper, bayes, rate or robust"),
     strategy: str = typer.Option("random", help="learning plans: random (the authors') or designed (each plan the "
-                                 "most informative for the cell model after the plans before it: A-optimal on "
-                                 "the coefficients' posterior variance)"),
+                                 "most informative for the cell model after the plans before it, by --criterion)"),
     budget: Optional[int] = typer.Option(None, min=1, max=100000, help="most plans to run (default: --plans)"),
     target_stderr: Optional[float] = typer.Option(None, "--target-stderr", min=0.0, help="stop once every synergy "
                                                   "coefficient's std_err (cell model) is at most this"),
+    criterion: Optional[str] = typer.Option(None, help="designed plans only: A (default; the least summed posterior "
+                                            "variance of the coefficients) or D (the least log det of each task's "
+                                            "posterior covariance: every coefficient's relative precision alike)"),
 ) -> None:
     """Run ETFA plans (random or designed) in the simulated cell, learn durations and synergies, report them."""
     from services.runtime.bus import Bus
@@ -346,13 +348,17 @@ def experiment_learn(
         fail(f"unknown method {method!r}; expected paper, bayes, rate or robust")
     if strategy not in exp.STRATEGIES:
         fail(f"unknown strategy {strategy!r}; expected random or designed")
+    if criterion is not None and strategy != "designed":
+        fail("--criterion applies to --strategy designed only (random plans are not chosen)")
+    if criterion is not None and criterion not in exp.CRITERIA:
+        fail(f"unknown criterion {criterion!r}; expected {' or '.join(exp.CRITERIA)}")
     plans = budget or plans
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):
         def campaign():
             with Bus(cfg, OPERATOR, wait=30, stop=stop) as bus, Store(cfg) as store:
                 camp = exp.run_campaign(cfg, bus, store, plans, seed, console, method, strategy=strategy,
-                                        target_stderr=target_stderr, stop=stop)
+                                        target_stderr=target_stderr, criterion=criterion or "A", stop=stop)
                 console.print(exp.durations_table(camp.durations))
                 console.print(exp.matrix_table(camp.synergies, exp.ROBOT, exp.HUMAN))
                 console.print(exp.matrix_table(camp.synergies, exp.HUMAN, exp.ROBOT))

@@ -24,14 +24,16 @@ def test_designed_learning_runs_on_the_live_stack(tmp_path):
     assert "designed plans: 2 run (stopped at the budget)" in out
     assert f"{2 * TASKS_PER_PLAN} results stored for 2 plans" in out
     report = (tmp_path / "out" / "report.md").read_text()
-    assert "2 designed plans" in report and "## Convergence of the cell model" in report
+    assert "2 designed plans (seed 0, A-optimal)" in report and "## Convergence of the cell model" in report
     rows = [line for line in report.splitlines() if line.startswith("| 1 | ") or line.startswith("| 2 | ")]
     assert [row.split(" | ")[1] for row in rows] == [str(TASKS_PER_PLAN), str(2 * TASKS_PER_PLAN)]
     assert (tmp_path / "out" / "convergence.png").read_bytes().startswith(b"\x89PNG")
 
 
-def test_bad_strategy_and_budget_are_one_readable_line():
-    for args, needle in ((["--strategy", "clever"], "unknown strategy 'clever'"), (["--budget", "0"], "--budget")):
+def test_bad_strategy_criterion_and_budget_are_one_readable_line():
+    for args, needle in ((["--strategy", "clever"], "unknown strategy 'clever'"), (["--budget", "0"], "--budget"),
+                         (["--strategy", "designed", "--criterion", "E"], "unknown criterion 'E'; expected A or D"),
+                         (["--criterion", "D"], "--criterion applies to --strategy designed only")):
         r = subprocess.run(HRC + ["experiment", "learn", "--exit", *args], capture_output=True, text=True,
                            timeout=300)  # a hang guard: refused before any stack starts
         assert r.returncode == 2, r.stdout + r.stderr
