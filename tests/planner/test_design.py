@@ -45,12 +45,10 @@ def check_goal_plan(plan: dict) -> None:
 def test_designed_plans_are_valid_for_the_goal():
     cell = goal_cell()
     docs = fit(simulate(cell, 4, 12, seed=1).documents(), "robust").cell_model
-    chosen = set()
     for model_docs, criterion in (([], "A"), (docs, "A"), (docs, "D")):
         plan, seconds = exp.designed_plan(model_docs, "designed-000", criterion)
         check_goal_plan(plan)
         assert seconds < 30  # the figure (<= 2 s) is bench/bench_design.py's; this only catches a hang
-        chosen.add(tuple(t["name"] for t in plan["tasks"]))
     units = {a: exp.goal_units(a) for a in exp.GOAL}
     prior = design.design_prior({a: [t for u in us for t in u] for a, us in units.items()},
                                 CellModel.from_cell_model(docs))
