@@ -23,7 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from services.clients import DispatcherClient, PlannerClient, RunFailed, StatisticsClient
-from services.planner.design import CRITERIA
+from services.planner.design import check_criterion
 from services.runtime import store as st
 from services.runtime.collections import cell_model, plan_runs, task_durations, task_results, task_synergies
 from services.runtime.bus import Bus, NoReply, RemoteError
@@ -216,6 +216,13 @@ class Campaign:
         return {r: e for r, e in self.ended.items() if e[0] != "finished"}
 
 
+def check_campaign(strategy: str, criterion: str) -> None:
+    """ValueError for a strategy or a designed plans' criterion that run_campaign does not know."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; expected {' or '.join(STRATEGIES)}")
+    check_criterion(criterion)
+
+
 def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed: int, console: Console,
                  method: str = "paper", plan_timeout: float = 300.0, strategy: str = "random",
                  target_stderr: float | None = None, criterion: str = "A", stop=None) -> Campaign:
@@ -225,10 +232,7 @@ def run_campaign(cfg: RuntimeConfig, bus: Bus, store: st.Store, plans: int, seed
     goes on; steps that fail for a passing reason (a service restarting) are retried."""
     from services.statistics.convergence import curve_point
 
-    if strategy not in STRATEGIES:
-        raise ValueError(f"unknown strategy {strategy!r}; expected random or designed")
-    if criterion not in CRITERIA:
-        raise ValueError(f"unknown criterion {criterion!r}; expected {' or '.join(CRITERIA)}")
+    check_campaign(strategy, criterion)
     rng = random.Random(seed)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
     dispatcher = DispatcherClient(bus, watch=True)

@@ -346,12 +346,12 @@ def experiment_learn(
 
     if method not in ("paper", "bayes", "rate", "robust"):
         fail(f"unknown method {method!r}; expected paper, bayes, rate or robust")
-    if strategy not in exp.STRATEGIES:
-        fail(f"unknown strategy {strategy!r}; expected random or designed")
+    try:
+        exp.check_campaign(strategy, criterion or "A")
+    except ValueError as exc:
+        fail(str(exc))
     if criterion is not None and strategy != "designed":
         fail("--criterion applies to --strategy designed only (random plans are not chosen)")
-    if criterion is not None and criterion not in exp.CRITERIA:
-        fail(f"unknown criterion {criterion!r}; expected {' or '.join(exp.CRITERIA)}")
     plans = budget or plans
     t_start = time.monotonic()
     with _experiment_stack() as (cfg, console, stop, sup):

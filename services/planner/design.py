@@ -214,12 +214,17 @@ def plan_information(prior: DesignPrior, tasks: np.ndarray, start: np.ndarray, e
     return np.einsum("ket,kei,kej->ktij", onehot.astype(float), g, g, optimize=True)
 
 
+def check_criterion(criterion: str) -> None:
+    """ValueError for a criterion that is not one of CRITERIA."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"unknown criterion {criterion!r}; expected {' or '.join(CRITERIA)}")
+
+
 def score(prior: DesignPrior, plans: np.ndarray, criterion: str = "A", samples: int = GAP_SAMPLES,
           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Per candidate (K, A, L): the criterion after it (lower is better) and its predicted makespan (with
     observed gaps: the information averaged over `samples` timelines with gaps drawn from them)."""
-    if criterion not in CRITERIA:
-        raise ValueError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
+    check_criterion(criterion)
     # many tiny matrices: BLAS threads only cost here (as in the cell model's fit), the more so on a loaded machine
     with threadpool_limits(limits=1, user_api="blas"):
         info, end = posterior_info(prior, plans, samples, seed)
